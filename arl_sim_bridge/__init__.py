@@ -1,0 +1,1 @@
+"""highway-env simulation of the paper's scenarios: block maps, traffic, sensors, reward, env, bridge node."""

@@ -1,0 +1,58 @@
+"""Top-down frames with highway-env's own pygame graphics, offscreen."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+import pygame  # noqa: E402
+from highway_env.road.graphics import RoadGraphics, RoadObjectGraphics, WorldSurface  # noqa: E402
+from highway_env.road.road import Road  # noqa: E402
+from highway_env.vehicle.graphics import VehicleGraphics  # noqa: E402
+from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
+from highway_env.vehicle.objects import Obstacle  # noqa: E402
+
+from arl_sim_bridge.world import World  # noqa: E402
+
+
+class TopDownRenderer:
+    """Draws a :class:`World` centred on the ego; the road is drawn once per map."""
+
+    def __init__(self, size: tuple[int, int] = (600, 400), scaling: float = 4.0) -> None:
+        self.size = size
+        self.surface = WorldSurface(size, 0, pygame.Surface(size))
+        self.surface.scaling = scaling
+        self.surface.centering_position = [0.5, 0.5]
+        self.road: Road | None = None
+
+    def set_world(self, world: World) -> None:
+        """Use the road network of ``world`` (a new episode may have a new map)."""
+        self.road = Road(network=world.road.network, record_history=False)
+
+    def render(self, world: World) -> np.ndarray:
+        """Return an RGB array (H, W, 3) of the current state."""
+        if self.road is None or self.road.network is not world.road.network:
+            self.set_world(world)
+        surface = self.surface
+        surface.move_display_window_to(world.ego.position)
+        RoadGraphics.display(self.road, surface)
+        traffic = world.traffic
+        for position, heading, speed in zip(traffic.positions, traffic.headings, traffic.speed,
+                                            strict=True):
+            VehicleGraphics.display(Vehicle(self.road, position, heading, speed), surface,
+                                    offscreen=True)
+        obstacles = world.obstacles
+        for center, heading, length, width in zip(obstacles.centers, obstacles.headings,
+                                                  obstacles.lengths, obstacles.widths,
+                                                  strict=True):
+            obstacle = Obstacle(self.road, center, heading)
+            obstacle.LENGTH, obstacle.WIDTH = float(length), float(width)
+            RoadObjectGraphics.display(obstacle, surface, offscreen=True)
+        ego = world.ego
+        ego.color = VehicleGraphics.EGO_COLOR
+        VehicleGraphics.display(ego, surface, offscreen=True)
+        return np.moveaxis(pygame.surfarray.array3d(surface), 0, 1).copy()

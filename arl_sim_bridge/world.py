@@ -1,0 +1,296 @@
+"""One episode's simulation: map, ego, traffic, objects, sensors, reward and termination.
+
+The world lives in highway-env's frame (y down). :meth:`World.frame` converts what it publishes
+to REP 103 (x forward, y left, counter-clockwise yaw) with :func:`to_rep103`, the one place
+where the frames meet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from highway_env.vehicle.kinematics import Vehicle
+
+from arl_planner.frame import Frame, Odometry, Scan
+from arl_sim_bridge.block_map import BlockMap, generate_map
+from arl_sim_bridge.geometry import boxes_overlap, ray_box_ranges
+from arl_sim_bridge.reward import RewardTerms, step_reward
+from arl_sim_bridge.scenario import ScenarioConfig
+from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, Traffic, place_obstacles
+
+SPAWN_S = 5.0           # spawn this far into the first block [m]
+LOCALISE_WINDOW = 2     # route edges searched on each side of the current one
+
+
+def to_rep103(xy: np.ndarray, yaw: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Convert highway-env positions (y down) and headings (clockwise) to REP 103."""
+    xy = np.asarray(xy, dtype=float)
+    return xy * np.array([1.0, -1.0]), -np.asarray(yaw, dtype=float)
+
+
+class EgoVehicle(Vehicle):
+    """highway-env's kinematic bicycle with the scenario's size and speed limits, no reverse."""
+
+    def __init__(self, position: np.ndarray, heading: float, *, length: float, width: float,
+                 max_speed: float) -> None:
+        super().__init__(None, position, heading, 0.0)
+        self.LENGTH, self.WIDTH = length, width
+        self.MAX_SPEED, self.MIN_SPEED = max_speed, 0.0
+
+    def step(self, dt: float) -> None:
+        """Integrate ``dt`` and keep the speed in ``[0, MAX_SPEED]`` (braking never reverses)."""
+        super().step(dt)
+        self.speed = min(max(self.speed, 0.0), self.MAX_SPEED)
+
+
+@dataclass(frozen=True)
+class Localisation:
+    """Where the ego is on the route."""
+
+    edge: int            # route edge index
+    lane: int            # lane index on that edge (0 leftmost; may be a ramp lane)
+    lane_id: int         # index into the map's LaneTable
+    s: float             # longitudinal coordinate on the lane [m]
+    lateral: float       # highway-env lateral offset from the lane centre (> 0 right) [m]
+    left_border: float   # distance from the ego's centre to the road's left border [m]
+    right_border: float  # ... and to its right border [m]
+    route_s: float       # route coordinate on through lane min(lane, K - 1) [m]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one control step produced."""
+
+    reward: RewardTerms
+    outcome: str | None      # a terminal or truncating outcome, else None
+    terminated: bool
+    truncated: bool
+
+
+class World:
+    """A scenario episode on one map seed, stepped at the policy rate.
+
+    Args:
+        scenario: The scenario configuration.
+        map_seed: Seed of the road (maps depend only on it).
+        rng: Generator for the episode's spawn lane, traffic and objects.
+    """
+
+    def __init__(self, scenario: ScenarioConfig, map_seed: int, rng: np.random.Generator) -> None:
+        self.scenario = scenario
+        self.road: BlockMap = generate_map(scenario.map, map_seed)
+        self.dt = 1.0 / scenario.episode.policy_hz
+        self.max_speed = scenario.ego.max_speed_kmh / 3.6
+        self.spawn_lane = self._spawn_lane(rng)
+        position, heading = self.road.spawn_pose(self.spawn_lane, SPAWN_S)
+        ego = scenario.ego
+        self.ego = EgoVehicle(position, heading, length=ego.length, width=ego.width,
+                              max_speed=self.max_speed)
+        self.traffic = Traffic(self.road, scenario.traffic, rng,
+                               float(self.road.offsets[0, self.spawn_lane] + SPAWN_S))
+        self.obstacles = place_obstacles(self.road, scenario.objects, rng)
+        self.steps = 0
+        self.command = np.zeros(2)
+        self.yaw_rate = 0.0
+        self.local = self._localise(0)
+        self.outcome: str | None = None
+
+    def _spawn_lane(self, rng: np.random.Generator) -> int:
+        choice, n = self.scenario.spawn_lane, self.road.lane_count
+        if choice == "random":
+            return int(rng.integers(n))
+        if choice == "middle":
+            return n // 2
+        if choice >= n:
+            raise ValueError(f"spawn_lane {choice} does not exist on a {n}-lane map "
+                             f"(expected 0..{n - 1}, 'random' or 'middle')")
+        return int(choice)
+
+    # --- localisation ----------------------------------------------------------------------
+
+    def _localise(self, around: int) -> Localisation | None:
+        """Find the ego's lane among the route edges near edge ``around``; None if off all."""
+        road = self.road
+        lo, hi = max(0, around - LOCALISE_WINDOW), min(len(road.route), around + LOCALISE_WINDOW + 1)
+        ids = np.concatenate(road.lane_ids[lo:hi])
+        s, lat = road.lanes.local(ids, self.ego.position)
+        half = road.lanes.width[ids] / 2
+        inside_s = (s >= 0) & (s <= road.lanes.length[ids])
+        if not inside_s.any():
+            return None
+        score = np.where(inside_s, np.abs(lat), np.inf)
+        best = int(np.argmin(score))
+        lane_id = int(ids[best])
+        edge = int(road.edge_of_lane[lane_id])
+        k = lane_id - int(road.lane_ids[edge][0])
+        from_left = k * road.lane_width + lat[best]
+        n_lanes = len(road.route[edge].lanes)
+        through = min(k, road.lane_count - 1)
+        # A ramp lane runs beside the last through lane, so it shares that lane's coordinate.
+        route_s = float(road.offsets[edge, through] + s[best])
+        return Localisation(edge=edge, lane=k, lane_id=lane_id, s=float(s[best]),
+                            lateral=float(lat[best]), left_border=float(from_left + half[best]),
+                            right_border=float((n_lanes - 1) * road.lane_width + half[best]
+                                               - from_left),
+                            route_s=route_s)
+
+    # --- stepping --------------------------------------------------------------------------
+
+    def step(self, action: np.ndarray) -> StepResult:
+        """Apply ``[steering, throttle]`` (already validated, in [-1, 1]) for one control step."""
+        self.command = np.asarray(action, dtype=float).copy()
+        ego_cfg = self.scenario.ego
+        steering, throttle = self.command
+        accel = throttle * (ego_cfg.max_acceleration if throttle > 0 else ego_cfg.max_braking)
+        # REP 103 steers left for positive values; highway-env's heading turns clockwise.
+        self.ego.action = {"steering": -steering * np.deg2rad(ego_cfg.max_steering_deg),
+                           "acceleration": accel}
+        previous_position, previous_heading = self.ego.position.copy(), self.ego.heading
+        substep = self.dt / ego_cfg.physics_substeps
+        for _ in range(ego_cfg.physics_substeps):
+            self.ego.step(substep)
+        self.yaw_rate = -(self.ego.heading - previous_heading) / self.dt
+        self.steps += 1
+
+        local = self._localise(self.local.edge if self.local else 0)
+        ego_lanes, ego_s = self._ego_on_through_lanes(local)
+        self.traffic.step(self.dt, self.ego.position, ego_lanes, ego_s, self.ego.speed,
+                          self.obstacles)
+        outcome = self._outcome(local)
+        progress, lateral, width = 0.0, 0.0, self.road.lane_width
+        if local is not None:
+            s_before, _ = self.road.lanes.local(np.array([local.lane_id]), previous_position)
+            progress = local.s - float(s_before[0])
+            lateral = local.lateral
+        # Off the road the last localisation stays, so the final frame still has a route.
+        self.local = local or self.local
+        terms = step_reward(self.scenario.reward, progress=progress, lateral=lateral,
+                            lane_width=width, speed=self.ego.speed, max_speed=self.max_speed,
+                            outcome=outcome)
+        self.outcome = outcome
+        truncated = outcome == "timeout"
+        return StepResult(terms, outcome, terminated=outcome is not None and not truncated,
+                          truncated=truncated)
+
+    def _ego_on_through_lanes(self, local: Localisation | None) -> tuple[np.ndarray, np.ndarray]:
+        """Through lanes the ego's body overlaps, with its route coordinate on each."""
+        if local is None:
+            return np.zeros(0, dtype=int), np.zeros(0)
+        k, w, n = local.lane, self.road.lane_width, self.road.lane_count
+        reach = (w - self.ego.WIDTH) / 2
+        lanes = [k] + ([k - 1] if local.lateral < -reach else []) \
+            + ([k + 1] if local.lateral > reach else [])
+        lanes = np.array([x for x in lanes if 0 <= x < n], dtype=int)
+        s = self.road.offsets[local.edge, lanes] + local.s
+        return lanes, s
+
+    def route_completion(self) -> float:
+        """Fraction of the route driven, on the ego's current lane index."""
+        if self.local is None:
+            return 0.0
+        k = min(self.local.lane, self.road.lane_count - 1)
+        return float(np.clip(self.local.route_s / self.road.total_length[k], 0.0, 1.0))
+
+    def _outcome(self, local: Localisation | None) -> str | None:
+        ego = self.ego
+        mine = {"heading": ego.heading, "length": ego.LENGTH, "width": ego.WIDTH}
+        near = ((self.traffic.positions - ego.position) ** 2).sum(axis=1) < 100.0
+        if near.any() and boxes_overlap(ego.position, **mine,
+                                        centers=self.traffic.positions[near],
+                                        headings=self.traffic.headings[near],
+                                        lengths=np.full(near.sum(), VEHICLE_LENGTH),
+                                        widths=np.full(near.sum(), VEHICLE_WIDTH)).any():
+            return "crash_vehicle"
+        obs = self.obstacles
+        if len(obs.kinds) and boxes_overlap(ego.position, **mine, centers=obs.centers,
+                                            headings=obs.headings, lengths=obs.lengths,
+                                            widths=obs.widths).any():
+            return "crash_object"
+        half_width = ego.WIDTH / 2
+        if local is None or min(local.left_border, local.right_border) < half_width:
+            return "out_of_road"
+        k = min(local.lane, self.road.lane_count - 1)
+        if (local.route_s >= self.road.total_length[k] - self.scenario.reward.success_distance
+                and local.lane < self.road.lane_count):
+            return "success"
+        if self.steps >= self.scenario.episode.max_steps:
+            return "timeout"
+        return None
+
+    # --- publishing ------------------------------------------------------------------------
+
+    def frame(self) -> Frame:
+        """The message contents of the current step, in REP 103."""
+        ego, sensors = self.ego, self.scenario.sensors
+        (x, y), yaw = to_rep103(ego.position, ego.heading)
+        yaw = float(yaw)
+        odom = Odometry(x=float(x), y=float(y), yaw=yaw, speed=float(ego.speed),
+                        yaw_rate=float(self.yaw_rate))
+        return Frame(stamp_ns=int(round(self.steps * self.dt * 1e9)), odom=odom,
+                     lidar=self._lidar(np.array([x, y]), yaw),
+                     side=self._side(), centerline=self._centerline(sensors),
+                     checkpoints=self._checkpoints(), cmd_applied=self.command.copy())
+
+    def boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """All vehicles' and objects' boxes (centres, headings, lengths, widths), REP 103."""
+        n = len(self.traffic)
+        centers, headings = to_rep103(np.vstack([self.traffic.positions, self.obstacles.centers]),
+                                      np.concatenate([self.traffic.headings,
+                                                      self.obstacles.headings]))
+        lengths = np.concatenate([np.full(n, VEHICLE_LENGTH), self.obstacles.lengths])
+        widths = np.concatenate([np.full(n, VEHICLE_WIDTH), self.obstacles.widths])
+        return centers, headings, lengths, widths
+
+    def _lidar(self, origin: np.ndarray, yaw: float) -> Scan:
+        sensors = self.scenario.sensors
+        beams, reach = sensors.lidar_beams, sensors.lidar_range
+        centers, headings, lengths, widths = self.boxes()
+        near = ((centers - origin) ** 2).sum(axis=1) < (reach + 5.0) ** 2
+        increment = 2 * np.pi / beams
+        angles = yaw + increment * np.arange(beams)
+        ranges = ray_box_ranges(origin, angles=angles, max_range=reach, centers=centers[near],
+                                headings=headings[near], lengths=lengths[near],
+                                widths=widths[near])
+        return Scan(angle_min=0.0, angle_increment=increment, range_max=reach, ranges=ranges)
+
+    def _side(self) -> Scan:
+        reach = self.scenario.sensors.side_range
+        local = self.local
+        ranges = np.zeros(2) if local is None else np.clip(
+            [local.right_border, local.left_border], 0.0, reach)
+        return Scan(angle_min=-np.pi / 2, angle_increment=np.pi, range_max=reach, ranges=ranges)
+
+    def _lane_chain(self) -> tuple[list[int], int]:
+        """Lane ids of the reference lane and its continuation, and the current lane's index."""
+        local = self.local
+        edge = local.edge if local else 0
+        k = local.lane if local else self.spawn_lane
+        chain = [int(self.road.lane_ids[edge][k])]
+        if k < self.road.lane_count:
+            chain += [int(self.road.through_ids[e, k]) for e in range(edge + 1, len(self.road.route))]
+        return chain, k
+
+    def _centerline(self, sensors) -> np.ndarray:
+        chain, _ = self._lane_chain()
+        lanes = self.road.lanes
+        lengths = lanes.length[chain]
+        start = self.local.s if self.local else SPAWN_S
+        s = start + np.arange(0.0, sensors.centerline_length + 1e-9, sensors.centerline_spacing)
+        ends = np.cumsum(lengths)
+        s = s[s <= max(ends[-1], start)]
+        which = np.minimum(np.searchsorted(ends, s, side="right"), len(chain) - 1)
+        local_s = s - np.concatenate([[0.0], ends])[which]
+        ids = np.asarray(chain)[which]
+        xy, yaw = to_rep103(lanes.position(ids, local_s), lanes.heading_at(ids, local_s))
+        return np.column_stack([xy, yaw])
+
+    def _checkpoints(self) -> np.ndarray:
+        road = self.road
+        edge = self.local.edge if self.local else 0
+        nxt = min(edge + 1, len(road.route) - 1)
+        mid = (road.lane_count - 1) / 2 * road.lane_width
+        ids = road.through_ids[[edge, edge, nxt, nxt], 0]
+        s = np.where([False, True, False, True], road.lanes.length[ids], 0.0)
+        xy, yaw = to_rep103(road.lanes.position(ids, s, mid), road.lanes.heading_at(ids, s))
+        return np.column_stack([xy, yaw])

@@ -1,0 +1,43 @@
+"""ament_python package of the ARL stack: one package, ``arl_planner``, two Python modules."""
+
+from pathlib import Path
+
+from setuptools import setup
+
+PACKAGE = "arl_planner"
+HERE = Path(__file__).parent
+
+
+def _tree(folder: str) -> list[tuple[str, list[str]]]:
+    """data_files entries that install ``folder`` under share/<package>/, keeping its layout."""
+    entries: dict[str, list[str]] = {}
+    for path in sorted((HERE / folder).rglob("*")):
+        if path.is_file():
+            rel = path.relative_to(HERE)
+            entries.setdefault(f"share/{PACKAGE}/{rel.parent}", []).append(str(rel))
+    return sorted(entries.items())
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=[PACKAGE, "arl_sim_bridge"],
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        *_tree("msg_configs"),
+        *_tree("launch"),
+    ],
+    package_data={PACKAGE: ["default_policy/*"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="ARL maintainers",
+    maintainer_email="arl-maintainers@example.org",
+    description="Adaptive-RL (TD3) local path planning on highway-env as ROS 2 Jazzy nodes.",
+    license="MIT",
+    entry_points={
+        "console_scripts": [
+            "arl = arl_planner.cli:main",
+        ],
+    },
+)
