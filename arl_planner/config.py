@@ -49,7 +49,7 @@ def load_yaml(path: Path | str) -> dict[str, Any]:
 
 
 def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    """Deep-merge ``override`` into a copy of ``base`` (mappings merge, everything else replaces)."""
+    """Deep-merge ``override`` into a copy of ``base``: mappings merge, other values replace."""
     out = dict(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
@@ -136,9 +136,8 @@ def _check_scalar(hint: Any, value: Any, f: dataclasses.Field, where: str) -> An
             bound = meta.get(key)
             if bound is not None and not holds(value, bound):
                 raise ConfigError(f"{where}: got {value!r}, expected {sign} {bound}")
-    elif hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: got {value!r}, expected a string")
+    elif hint is str and not isinstance(value, str):
+        raise ConfigError(f"{where}: got {value!r}, expected a string")
     choices = meta.get("choices")
     if choices is not None and value not in choices:
         raise ConfigError(f"{where}: got {value!r}, expected one of {list(choices)}")

@@ -1,1 +1,1 @@
-"""highway-env simulation of the paper's scenarios: block maps, traffic, sensors, reward, env, bridge node."""
+"""highway-env simulation of the paper's scenarios: maps, traffic, sensors, reward and env."""

@@ -7,7 +7,7 @@ identical inputs on ROS. Registered as ``ArlDriving-v0``.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -50,7 +50,7 @@ class ArlDrivingEnv(gym.Env):
         overrides: Nested overrides applied to the scenario (e.g. the lateral reward).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: str | ScenarioConfig = "s1", *,
                  map_seeds: range | list[int] | None = None, render_mode: str | None = None,

@@ -9,14 +9,14 @@ import numpy as np
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-import pygame  # noqa: E402
-from highway_env.road.graphics import RoadGraphics, RoadObjectGraphics, WorldSurface  # noqa: E402
-from highway_env.road.road import Road  # noqa: E402
-from highway_env.vehicle.graphics import VehicleGraphics  # noqa: E402
-from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
-from highway_env.vehicle.objects import Obstacle  # noqa: E402
+import pygame
+from highway_env.road.graphics import RoadGraphics, RoadObjectGraphics, WorldSurface
+from highway_env.road.road import Road
+from highway_env.vehicle.graphics import VehicleGraphics
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Obstacle
 
-from arl_sim_bridge.world import World  # noqa: E402
+from arl_sim_bridge.world import World
 
 
 class TopDownRenderer:

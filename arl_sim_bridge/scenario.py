@@ -35,8 +35,8 @@ class TrafficConfig:
     speed_kmh: float = field(doc="IDM desired speed [km/h]", gt=0.0, le=200.0)
     time_headway: float = field(doc="IDM desired time gap [s]", gt=0.0)
     min_gap: float = field(doc="IDM jam distance [m]", ge=0.0)
-    trigger_distance: float = field(doc="vehicles start when the ego is this close [m]", gt=0.0)
-    spawn_clearance: float = field(doc="no traffic this close to the ego spawn [m]", ge=0.0)
+    trigger_distance: float = field(doc="a block's vehicles start when the ego is this close "
+                                    "to the block [m]", ge=0.0)
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,13 @@
 
 Vehicles follow their lane through the route with highway-env's ``IDMVehicle`` longitudinal
 model (its acceleration limits and exponent; desired speed, time gap and jam distance from the
-scenario). As in MetaDrive's trigger mode, a vehicle stands still until the ego comes within
-``trigger_distance``; from then on it drives. Vehicles leave cleanly at the end of the map.
-Leaders are found by sorting route coordinates per lane, so a step costs O(N log N).
+scenario). As in MetaDrive's trigger mode, each block but the spawn block gets ``density`` of
+its 10 m slots filled, and its vehicles stand still until the ego comes within
+``trigger_distance`` of the block, or until a driving vehicle comes within ``WAKE_DISTANCE``
+behind them; from then on they drive. Waking vehicles in a wave ahead of the traffic keeps
+parked vehicles from blocking the road for ever, and starting from rest keeps a queue from
+running into them. Vehicles leave cleanly at the end of the map. Leaders are found by sorting
+route coordinates per lane, so a step costs O(N log N).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ VEHICLE_LENGTH = IDMVehicle.LENGTH
 VEHICLE_WIDTH = IDMVehicle.WIDTH
 BROKEN_DOWN_SIZE = (4.5, 1.9)
 CONE_SIZE = (0.4, 0.4)
+WAKE_DISTANCE = 50.0
 
 
 @dataclass
@@ -47,25 +52,25 @@ class Traffic:
         positions, headings: (N, 2), (N,) in highway-env's frame, updated every step.
     """
 
-    def __init__(self, road: BlockMap, config: TrafficConfig, rng: np.random.Generator,
-                 ego_route_s: float) -> None:
+    def __init__(self, road: BlockMap, config: TrafficConfig, rng: np.random.Generator) -> None:
         self.road, self.config = road, config
         self.target_speed = config.speed_kmh / 3.6
-        lanes, coords = [], []
-        for k in range(road.lane_count):
-            slots = np.arange(config.slot_spacing / 2, road.total_length[k] - config.slot_spacing,
-                              config.slot_spacing)
-            slots = slots[np.abs(slots - ego_route_s) >= config.spawn_clearance]
-            count = int(round(config.density * len(slots)))
-            chosen = np.sort(rng.choice(slots, size=count, replace=False)) if count else slots[:0]
-            lanes.append(np.full(count, k))
-            coords.append(chosen)
-        self.lane = np.concatenate(lanes).astype(int)
-        self.route_s = np.concatenate(coords).astype(float)
-        self.speed = np.full(len(self.lane), self.target_speed)
+        lanes, coords, triggers = [], [], []
+        for block in road.blocks[1:]:  # as in MetaDrive, none on the spawn block
+            first, last = road.route.index(block.edges[0]), road.route.index(block.edges[-1])
+            slots = [(k, x) for k in range(road.lane_count)
+                     for x in np.arange(road.offsets[first, k] + config.slot_spacing / 2,
+                                        road.offsets[last + 1, k], config.slot_spacing)]
+            count = int(np.floor(config.density * len(slots)))
+            for i in np.sort(rng.choice(len(slots), size=count, replace=False)):
+                lanes.append(slots[i][0])
+                coords.append(slots[i][1])
+                triggers.append(road.offsets[first].min())
+        self.lane = np.array(lanes, dtype=int)
+        self.route_s = np.array(coords, dtype=float)
+        self.trigger_s = np.array(triggers, dtype=float) - config.trigger_distance
+        self.speed = np.zeros(len(self.lane))
         self.active = np.zeros(len(self.lane), dtype=bool)
-        self.positions = np.zeros((len(self.lane), 2))
-        self.headings = np.zeros(len(self.lane))
         self._update_poses()
 
     def __len__(self) -> int:
@@ -74,13 +79,13 @@ class Traffic:
     def _update_poses(self) -> None:
         self.positions, self.headings = self.road.route_pose(self.lane, self.route_s)
 
-    def step(self, dt: float, ego_position: np.ndarray, ego_lanes: np.ndarray,
+    def step(self, dt: float, ego_progress: float, ego_lanes: np.ndarray,
              ego_route_s: np.ndarray, ego_speed: float, obstacles: Obstacles) -> None:
         """Advance every triggered vehicle by ``dt`` with IDM behind its leader.
 
         Args:
             dt: Time step [s].
-            ego_position: Ego position (2,), for triggering.
+            ego_progress: Route coordinate of the ego, for triggering.
             ego_lanes: Through lanes the ego's body occupies (IDM treats it as a leader there).
             ego_route_s: Route coordinate of the ego on each of ``ego_lanes``.
             ego_speed: Ego speed [m/s].
@@ -88,17 +93,16 @@ class Traffic:
         """
         if len(self) == 0:
             return
-        near = ((self.positions - ego_position) ** 2).sum(axis=1) < self.config.trigger_distance ** 2
-        self.active |= near
-        acc = self._idm(ego_lanes, ego_route_s, ego_speed, obstacles)
-        moving = self.active
-        speed = np.maximum(self.speed + acc * dt, 0.0)
-        self.route_s = np.where(moving, self.route_s + (self.speed + speed) / 2 * dt, self.route_s)
-        self.speed = np.where(moving, speed, self.speed)
+        self.active |= ego_progress >= self.trigger_s
+        acc = self._idm(ego_lanes, ego_route_s, ego_speed, obstacles)  # also wakes leaders
+        speed = np.where(self.active, np.maximum(self.speed + acc * dt, 0.0), 0.0)
+        self.route_s = self.route_s + (self.speed + speed) / 2 * dt
+        self.speed = speed
         keep = self.route_s < self.road.total_length[self.lane]
         if not keep.all():
             self.lane, self.route_s = self.lane[keep], self.route_s[keep]
             self.speed, self.active = self.speed[keep], self.active[keep]
+            self.trigger_s = self.trigger_s[keep]
         self._update_poses()
 
     def _idm(self, ego_lanes: np.ndarray, ego_route_s: np.ndarray, ego_speed: float,
@@ -108,8 +112,6 @@ class Traffic:
         s = np.concatenate([self.route_s, ego_route_s, obstacles.route_s])
         v = np.concatenate([self.speed, np.full(len(ego_lanes), ego_speed),
                             np.zeros(len(obstacles.lane))])
-        half = np.concatenate([np.full(n + len(ego_lanes), VEHICLE_LENGTH / 2),
-                               obstacles.lengths / 2])
         order = np.lexsort((s, lane))
         nxt = np.empty(len(lane), dtype=int)
         nxt[order[:-1]] = order[1:]
@@ -117,7 +119,11 @@ class Traffic:
         mine = np.arange(n)
         leader = nxt[mine]
         has_leader = (leader != mine) & (lane[leader] == lane[mine])
-        gap = np.maximum(s[leader] - s[mine] - half[leader] - half[mine], 0.1)
+        # Centre to centre, as highway-env's IDMVehicle measures it (its jam distance includes
+        # a car length).
+        gap = np.maximum(s[leader] - s[mine], 0.1)
+        woken = leader[has_leader & self.active & (gap < WAKE_DISTANCE) & (leader < n)]
+        self.active[woken] = True
         comfort = IDMVehicle.COMFORT_ACC_MAX
         free = 1.0 - (self.speed / self.target_speed) ** IDMVehicle.DELTA
         dv = self.speed - v[leader]

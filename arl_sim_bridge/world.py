@@ -87,8 +87,7 @@ class World:
         ego = scenario.ego
         self.ego = EgoVehicle(position, heading, length=ego.length, width=ego.width,
                               max_speed=self.max_speed)
-        self.traffic = Traffic(self.road, scenario.traffic, rng,
-                               float(self.road.offsets[0, self.spawn_lane] + SPAWN_S))
+        self.traffic = Traffic(self.road, scenario.traffic, rng)
         self.obstacles = place_obstacles(self.road, scenario.objects, rng)
         self.steps = 0
         self.command = np.zeros(2)
@@ -112,7 +111,8 @@ class World:
     def _localise(self, around: int) -> Localisation | None:
         """Find the ego's lane among the route edges near edge ``around``; None if off all."""
         road = self.road
-        lo, hi = max(0, around - LOCALISE_WINDOW), min(len(road.route), around + LOCALISE_WINDOW + 1)
+        lo = max(0, around - LOCALISE_WINDOW)
+        hi = min(len(road.route), around + LOCALISE_WINDOW + 1)
         ids = np.concatenate(road.lane_ids[lo:hi])
         s, lat = road.lanes.local(ids, self.ego.position)
         half = road.lanes.width[ids] / 2
@@ -155,8 +155,8 @@ class World:
 
         local = self._localise(self.local.edge if self.local else 0)
         ego_lanes, ego_s = self._ego_on_through_lanes(local)
-        self.traffic.step(self.dt, self.ego.position, ego_lanes, ego_s, self.ego.speed,
-                          self.obstacles)
+        progress_s = local.route_s if local else self.local.route_s
+        self.traffic.step(self.dt, progress_s, ego_lanes, ego_s, self.ego.speed, self.obstacles)
         outcome = self._outcome(local)
         progress, lateral, width = 0.0, 0.0, self.road.lane_width
         if local is not None:
@@ -227,7 +227,7 @@ class World:
         yaw = float(yaw)
         odom = Odometry(x=float(x), y=float(y), yaw=yaw, speed=float(ego.speed),
                         yaw_rate=float(self.yaw_rate))
-        return Frame(stamp_ns=int(round(self.steps * self.dt * 1e9)), odom=odom,
+        return Frame(stamp_ns=round(self.steps * self.dt * 1e9), odom=odom,
                      lidar=self._lidar(np.array([x, y]), yaw),
                      side=self._side(), centerline=self._centerline(sensors),
                      checkpoints=self._checkpoints(), cmd_applied=self.command.copy())
@@ -268,7 +268,7 @@ class World:
         k = local.lane if local else self.spawn_lane
         chain = [int(self.road.lane_ids[edge][k])]
         if k < self.road.lane_count:
-            chain += [int(self.road.through_ids[e, k]) for e in range(edge + 1, len(self.road.route))]
+            chain += self.road.through_ids[edge + 1:, k].tolist()
         return chain, k
 
     def _centerline(self, sensors) -> np.ndarray:

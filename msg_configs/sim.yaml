@@ -13,13 +13,12 @@ map:
   first_block_length: 50.0    # the straight spawn block
   max_block_retries: 20       # per block, before backtracking (MetaDrive's search)
 traffic:
-  density: 0.1                # fraction of 10 m spawn slots filled on each lane
+  density: 0.1                # fraction of a block's 10 m spawn slots filled (not the spawn block)
   slot_spacing: 10.0
   speed_kmh: 30.0             # IDM desired speed
   time_headway: 1.5           # IDM desired time gap [s]
-  min_gap: 10.0               # IDM jam distance [m]
-  trigger_distance: 120.0     # vehicles start driving once the ego is this close (MetaDrive trigger mode)
-  spawn_clearance: 25.0       # no traffic this close to the ego's spawn point
+  min_gap: 10.0               # IDM jam distance, centre to centre as in highway-env [m]
+  trigger_distance: 50.0      # a block's vehicles start once the ego is this close to the block
 objects:
   broken_down_per_block: 0.0  # probability that a block holds a broken-down car
   cones_per_block: 0.0        # probability that a block holds a group of cones
