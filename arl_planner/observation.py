@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -76,17 +77,13 @@ def default_layout() -> ObservationLayout:
         raise ConfigError(f"{path}: malformed observation layout: {exc!r}") from exc
 
 
-def _wrap(angle: np.ndarray | float) -> np.ndarray:
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
-
-
 def _check(name: str, array: np.ndarray, shape: tuple[int | None, ...]) -> np.ndarray:
     array = np.asarray(array, dtype=float)
-    if array.ndim != len(shape) or any(s is not None and a != s
-                                       for a, s in zip(array.shape, shape, strict=True)):
+    if array.ndim != len(shape) or not all(s is None or a == s
+                                           for a, s in zip(array.shape, shape, strict=True)):
         expected = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise ObservationError(f"{name} has shape {array.shape}, expected {expected}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ObservationError(f"{name} holds non-finite values: {array.ravel()[:8]}")
     return array
 
@@ -103,41 +100,42 @@ def build_observation(frame: Frame, layout: ObservationLayout | None = None) -> 
     """
     layout = layout or default_layout()
     odom = frame.odom
-    ego_state = _check("odometry", [odom.x, odom.y, odom.yaw, odom.speed, odom.yaw_rate], (5,))
-    x, y, yaw, speed, yaw_rate = ego_state
-    side = _check("side detector ranges", frame.side.ranges, (2,))
+    x, y, yaw, speed, yaw_rate = _check(
+        "odometry", [odom.x, odom.y, odom.yaw, odom.speed, odom.yaw_rate], (5,)).tolist()
+    right_border, left_border = _check("side detector ranges", frame.side.ranges, (2,)).tolist()
     lidar = _check("lidar ranges", frame.lidar.ranges, (layout.lidar_beams,))
     centerline = _check("centerline", frame.centerline, (None, 3))
     if len(centerline) == 0:
         raise ObservationError("centerline is empty, expected at least one pose")
     checkpoints = _check("checkpoints", frame.checkpoints, (2 * layout.checkpoints, 3))
-    steer, throttle = _check("applied command", frame.cmd_applied, (2,))
+    steer, throttle = _check("applied command", frame.cmd_applied, (2,)).tolist()
 
-    ref = centerline[0]
-    heading_error = _wrap(yaw - ref[2])
-    lateral = -(x - ref[0]) * np.sin(ref[2]) + (y - ref[1]) * np.cos(ref[2])
-    ego = [side[1] / layout.border_distance, side[0] / layout.border_distance,
-           np.sin(heading_error) / 2 + 0.5,
+    ref_x, ref_y, ref_yaw = centerline[0].tolist()
+    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+    lateral = -(x - ref_x) * math.sin(ref_yaw) + (y - ref_y) * math.cos(ref_yaw)
+    ego = [left_border / layout.border_distance, right_border / layout.border_distance,
+           math.sin(yaw - ref_yaw) / 2 + 0.5,
            (speed * 3.6 + 1) / (layout.max_speed_kmh + 1),
            (steer + 1) / 2, (steer + 1) / 2, (throttle + 1) / 2,
            abs(yaw_rate) / layout.yaw_rate,
            (lateral * 2 / layout.lateral_width + 1) / 2]
 
-    starts, ends = checkpoints[0::2], checkpoints[1::2]
-    vec = ends[:, :2] - np.array([x, y])
-    dist = np.hypot(vec[:, 0], vec[:, 1])
-    vec *= (np.minimum(dist, layout.navi_distance) / np.maximum(dist, 1e-9))[:, None]
-    ahead = vec[:, 0] * np.cos(yaw) + vec[:, 1] * np.sin(yaw)
-    left = -vec[:, 0] * np.sin(yaw) + vec[:, 1] * np.cos(yaw)
-    angle = _wrap(ends[:, 2] - starts[:, 2])
-    chord = np.hypot(*(ends[:, :2] - starts[:, :2]).T)
-    curved = np.abs(angle) > 1e-6
-    radius = np.where(curved, chord / (2 * np.abs(np.sin(angle / 2)) + ~curved), 0.0)
-    nav = np.stack([(ahead / layout.navi_distance + 1) / 2,
-                    (-left / layout.navi_distance + 1) / 2,
-                    radius / layout.bend_radius,
-                    (np.sign(angle) * curved + 1) / 2,
-                    (np.rad2deg(np.abs(angle)) / layout.curve_angle_deg + 1) / 2], axis=1)
+    nav = []
+    for (sx, sy, syaw), (ex, ey, eyaw) in zip(checkpoints[0::2].tolist(),
+                                              checkpoints[1::2].tolist(), strict=True):
+        vec_x, vec_y = ex - x, ey - y
+        dist = math.hypot(vec_x, vec_y)
+        scale = min(dist, layout.navi_distance) / max(dist, 1e-9)
+        ahead = (vec_x * cos_yaw + vec_y * sin_yaw) * scale
+        left = (vec_y * cos_yaw - vec_x * sin_yaw) * scale
+        angle = (eyaw - syaw + math.pi) % (2 * math.pi) - math.pi
+        curved = abs(angle) > 1e-6
+        # A circular arc of angle a and chord c has radius c / (2 sin(a / 2)).
+        radius = math.hypot(ex - sx, ey - sy) / (2 * abs(math.sin(angle / 2))) if curved else 0.0
+        direction = math.copysign(1.0, angle) if curved else 0.0
+        nav += [(ahead / layout.navi_distance + 1) / 2, (-left / layout.navi_distance + 1) / 2,
+                radius / layout.bend_radius, (direction + 1) / 2,
+                (math.degrees(abs(angle)) / layout.curve_angle_deg + 1) / 2]
 
-    obs = np.concatenate([ego, nav.ravel(), lidar / layout.lidar_range])
+    obs = np.concatenate([ego, nav, lidar / layout.lidar_range])
     return np.clip(obs, 0.0, 1.0).astype(np.float32)

@@ -98,23 +98,24 @@ class LaneTable:
                                 "circular")
         self.lateral = np.stack([-self.direction[:, 1], self.direction[:, 0]], axis=1)
 
-    def position(self, ids: np.ndarray, s: np.ndarray, lat: np.ndarray | float = 0.0
-                 ) -> np.ndarray:
-        """World positions (N, 2) of longitudinal ``s`` and lateral ``lat`` on lanes ``ids``."""
-        lat = np.broadcast_to(lat, np.shape(s))
-        straight = (self.start[ids] + s[:, None] * self.direction[ids]
-                    + lat[:, None] * self.lateral[ids])
-        turn, radius = self.turn[ids], self.radius[ids]
-        phi = turn * s / radius + self.phase0[ids]
-        arc = self.center[ids] + ((radius - lat * turn)[:, None]
-                                  * np.stack([np.cos(phi), np.sin(phi)], axis=1))
-        return np.where(self.circular[ids][:, None], arc, straight)
+        # One row per lane, gathered with a single fancy index on the hot paths.
+        self._params = np.column_stack([self.start, self.direction, self.center, self.radius,
+                                        self.phase0, self.turn, self.heading, self.circular])
 
-    def heading_at(self, ids: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Lane headings (N,) at longitudinal ``s`` on lanes ``ids``."""
-        turn = self.turn[ids]
-        arc = turn * s / self.radius[ids] + self.phase0[ids] + turn * np.pi / 2
-        return np.where(self.circular[ids], arc, self.heading[ids])
+    def pose(self, ids: np.ndarray, s: np.ndarray, lat: np.ndarray | float = 0.0
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (N, 2) and headings (N,) at ``s``, ``lat`` on lanes ``ids``."""
+        p = self._params[ids]
+        radius, turn = p[:, 6], p[:, 8]
+        phi = turn * s / radius + p[:, 7]
+        reach = radius - lat * turn
+        circular = p[:, 10] > 0
+        x = np.where(circular, p[:, 4] + reach * np.cos(phi),
+                     p[:, 0] + s * p[:, 2] - lat * p[:, 3])
+        y = np.where(circular, p[:, 5] + reach * np.sin(phi),
+                     p[:, 1] + s * p[:, 3] + lat * p[:, 2])
+        heading = np.where(circular, phi + turn * (np.pi / 2), p[:, 9])
+        return np.column_stack([x, y]), heading
 
     def local(self, ids: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Longitudinal and lateral coordinates of one world ``point`` (2,) on lanes ``ids``."""
@@ -184,13 +185,12 @@ class BlockMap:
         edge = np.clip((route_s[None, :] >= offsets[1:]).sum(axis=0), 0, len(self.route) - 1)
         ids = self.through_ids[edge, lane]
         s = route_s - offsets[edge, np.arange(len(lane))]
-        return self.lanes.position(ids, s, lateral), self.lanes.heading_at(ids, s)
+        return self.lanes.pose(ids, s, lateral)
 
     def spawn_pose(self, lane: int, s: float = 5.0) -> tuple[np.ndarray, float]:
         """Position and heading of the spawn point on ``lane`` of the first edge."""
-        ids = self.through_ids[0, [lane]]
-        position = self.lanes.position(ids, np.array([s]))[0]
-        return position, float(self.lanes.heading_at(ids, np.array([s]))[0])
+        position, heading = self.lanes.pose(self.through_ids[0, [lane]], np.array([s]))
+        return position[0], float(heading[0])
 
     def footprint(self) -> np.ndarray:
         """Sample points (M, 2) on every route and side lane, for plotting and overlap checks."""
@@ -318,18 +318,18 @@ def _overlaps(candidate: np.ndarray, samples: list[np.ndarray], joint: np.ndarra
               clearance: float) -> bool:
     """Whether a candidate block's sample points come closer than ``clearance`` to the map.
 
-    Near the joint the candidate legitimately touches its predecessor, so points of both
-    within ``JOINT_RADIUS`` of the joint are left out of that one comparison.
+    At the joint the candidate legitimately touches its predecessor, so pairs of points that
+    both lie within ``JOINT_RADIUS`` of the joint are left out of that one comparison.
     """
-    near = ((candidate - joint) ** 2).sum(axis=1) < JOINT_RADIUS ** 2
+    def too_close(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2) < clearance ** 2
+
+    if len(samples) > 1 and too_close(candidate, np.vstack(samples[:-1])).any():
+        return True
     previous = samples[-1]
-    previous = previous[((previous - joint) ** 2).sum(axis=1) >= JOINT_RADIUS ** 2]
-    others = np.vstack([*samples[:-1], previous])
-    mine = candidate[~near]
-    if len(mine) == 0 or len(others) == 0:
-        return False
-    d2 = ((mine[:, None, :] - others[None, :, :]) ** 2).sum(axis=2)
-    return bool(d2.min() < clearance ** 2)
+    near_joint = (((candidate - joint) ** 2).sum(axis=1) < JOINT_RADIUS ** 2)[:, None] \
+        & (((previous - joint) ** 2).sum(axis=1) < JOINT_RADIUS ** 2)[None, :]
+    return bool((too_close(candidate, previous) & ~near_joint).any())
 
 
 def draw_block_type(config: MapConfig, rng: np.random.Generator) -> str:

@@ -94,6 +94,7 @@ class World:
         self.yaw_rate = 0.0
         self.local = self._localise(0)
         self.outcome: str | None = None
+        self._checkpoint_cache: tuple[int, np.ndarray] = (-1, np.zeros((4, 3)))
 
     def _spawn_lane(self, rng: np.random.Generator) -> int:
         choice, n = self.scenario.spawn_lane, self.road.lane_count
@@ -282,15 +283,21 @@ class World:
         which = np.minimum(np.searchsorted(ends, s, side="right"), len(chain) - 1)
         local_s = s - np.concatenate([[0.0], ends])[which]
         ids = np.asarray(chain)[which]
-        xy, yaw = to_rep103(lanes.position(ids, local_s), lanes.heading_at(ids, local_s))
+        xy, yaw = to_rep103(*lanes.pose(ids, local_s))
         return np.column_stack([xy, yaw])
 
     def _checkpoints(self) -> np.ndarray:
+        edge = self.local.edge
+        if self._checkpoint_cache[0] != edge:  # they change only when the edge does
+            self._checkpoint_cache = (edge, self._segment_ends(edge))
+        return self._checkpoint_cache[1].copy()
+
+    def _segment_ends(self, edge: int) -> np.ndarray:
+        """Start and end poses of the middle line of route edges ``edge`` and ``edge + 1``."""
         road = self.road
-        edge = self.local.edge if self.local else 0
         nxt = min(edge + 1, len(road.route) - 1)
         mid = (road.lane_count - 1) / 2 * road.lane_width
         ids = road.through_ids[[edge, edge, nxt, nxt], 0]
         s = np.where([False, True, False, True], road.lanes.length[ids], 0.0)
-        xy, yaw = to_rep103(road.lanes.position(ids, s, mid), road.lanes.heading_at(ids, s))
+        xy, yaw = to_rep103(*road.lanes.pose(ids, s, mid))
         return np.column_stack([xy, yaw])

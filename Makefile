@@ -1,0 +1,41 @@
+# The two entry points: `make demo` and `make test`. Each builds the venv on a fresh machine.
+VENV    ?= .venv
+PYTHON  ?= python3
+PY      := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed-$(shell cat requirements.txt requirements-dev.txt constraints.txt setup.py | sha1sum | cut -c1-12)
+
+.PHONY: venv demo test lint unit colcon bench clean
+
+$(STAMP): requirements.txt requirements-dev.txt constraints.txt setup.py
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements-dev.txt -c constraints.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	rm -f $(VENV)/.installed-*
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: venv
+	$(VENV)/bin/arl demo --scenario s1 --gif out/demo.gif
+
+lint: venv
+	$(VENV)/bin/ruff check .
+
+unit: venv
+	$(PY) -m pytest -q
+
+test: lint unit colcon
+
+# What `ros2 run arl_planner <exe>` executes on a full ROS install: install/arl_planner/lib/arl_planner/<exe>.
+colcon: venv
+	rm -rf build/colcon install log
+	. $(VENV)/bin/activate && colcon --log-base log build --base-paths . --build-base build/colcon --install-base install
+	test -x install/arl_planner/lib/arl_planner/arl
+	test -f install/arl_planner/share/arl_planner/msg_configs/observation.yaml
+	@echo "colcon: install/arl_planner/lib/arl_planner holds: $$(ls install/arl_planner/lib/arl_planner | tr '\n' ' ')"
+
+bench: venv
+	$(PY) bench/sim.py
+
+clean:
+	rm -rf build install log out .pytest_cache .ruff_cache
