@@ -17,11 +17,11 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import numpy as np
 
-from arl_planner.baseline import PurePursuitDriver  # noqa: E402
-from arl_sim_bridge.env import ArlDrivingEnv  # noqa: E402
+from arl_planner.baseline import PurePursuitDriver
+from arl_sim_bridge.env import ArlDrivingEnv
 
 
 def _rate(env: gym.Env, seconds: float, act) -> dict:
