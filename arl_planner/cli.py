@@ -41,6 +41,51 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    """Train a model variant offline."""
+    from arl_planner.experiment import train_model
+    from arl_planner.models import load_model
+
+    overrides: dict = {}
+    for key in ("steps", "scenario", "seed"):
+        if getattr(args, key) is not None:
+            overrides[key] = getattr(args, key)
+    if args.batch_size is not None:
+        overrides["td3"] = {"batch_size": args.batch_size}
+    model = load_model(args.model, overrides)
+    out = args.out or Path("runs") / model.name
+    print(f"training {model.name} ({model.description}) on {model.scenario} for "
+          f"{model.steps} steps -> {out}", file=sys.stderr)
+    summary = train_model(model, out, resume=args.resume, threads=args.threads,
+                          command=["arl", *sys.argv[1:]])
+    print(json.dumps(summary))
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    """Evaluate a policy on scenarios over held-out maps."""
+    from arl_planner.evaluation import evaluate, format_table, plot_report
+    from arl_planner.policy import resolve_policy
+
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    policy = resolve_policy(args.policy)
+    report = evaluate(policy, args.scenarios, args.episodes, adaptive=args.adaptive,
+                      seed=args.seed, progress=not args.quiet)
+    print(format_table(report))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2))
+    if args.plot:
+        plot_report(report, args.plot)
+    print(json.dumps({name: {"success": s["outcomes"]["success"]["rate"],
+                             "reward_mean": round(s["reward_mean"], 2)}
+                      for name, s in report["scenarios"].items()}))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``arl`` subcommand."""
     parser = argparse.ArgumentParser(prog="arl", description=__doc__)
@@ -50,6 +95,31 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="episode seed")
     demo.add_argument("--gif", type=Path, default=Path("out/demo.gif"), help="output GIF")
     demo.set_defaults(func=_demo)
+
+    train = sub.add_parser("train", help="train a model variant (msg_configs/models)")
+    train.add_argument("--model", default="m1", help="m1..m4 or a model YAML path")
+    train.add_argument("--steps", type=int, help="environment steps (overrides the model's)")
+    train.add_argument("--scenario", help="scenario to train on (overrides the model's)")
+    train.add_argument("--seed", type=int, help="seed (overrides the model's)")
+    train.add_argument("--batch-size", type=int, help="TD3 batch size (overrides the model's)")
+    train.add_argument("--out", type=Path, help="run directory (default runs/<model>)")
+    train.add_argument("--resume", type=Path, help="checkpoint directory to continue from")
+    train.add_argument("--threads", type=int, help="torch threads")
+    train.set_defaults(func=_train)
+
+    evaluate = sub.add_parser("eval", help="evaluate a policy on held-out maps")
+    evaluate.add_argument("--policy", default="default",
+                          help="checkpoint directory, or 'default' for the shipped policy")
+    evaluate.add_argument("--scenarios", nargs="+", default=["s1", "s2", "s3", "s4", "s5"])
+    evaluate.add_argument("--episodes", type=int, default=20, help="episodes per scenario")
+    evaluate.add_argument("--adaptive", action="store_true",
+                          help="keep training with the adaptive module while evaluating")
+    evaluate.add_argument("--seed", type=int, default=0, help="base reset seed")
+    evaluate.add_argument("--json", type=Path, help="write the full report as JSON")
+    evaluate.add_argument("--plot", type=Path, help="write a bar chart PNG")
+    evaluate.add_argument("--threads", type=int, help="torch threads")
+    evaluate.add_argument("--quiet", action="store_true", help="no per-episode lines")
+    evaluate.set_defaults(func=_eval)
     return parser
 
 
@@ -60,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except KeyboardInterrupt:
         return 130
-    except (ValueError, RuntimeError) as exc:  # config and input errors: say why, no traceback
+    except (ValueError, RuntimeError, OSError) as exc:  # bad input: say why, no traceback
         print(f"arl {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,143 @@
+"""``arl eval``: evaluate a policy on scenarios over held-out map seeds, optionally adaptive.
+
+Episode ``i`` of every scenario runs on map seed ``EVAL_SEED_START + i`` (never seen in
+training) with reset seed ``seed + i``, so two policies meet the same maps and traffic. With
+``adaptive`` the paper's adaptive module runs in-process: after each episode it may request a
+TD3 training session on the transitions collected so far, and the policy keeps changing while
+it is evaluated. Each scenario starts again from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from arl_planner.adaptive import AdaptiveModule
+from arl_planner.metrics import EpisodeRecord, summarise
+from arl_planner.observation import default_layout
+from arl_planner.replay_buffer import ReplayBuffer
+from arl_planner.td3 import TD3, load_actor_only
+from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
+from arl_sim_bridge.reward import OUTCOMES
+
+ADAPTIVE_BUFFER = 200_000
+
+
+def _run_scenario(policy: Path, scenario: str, episodes: int, *, adaptive: bool, seed: int,
+                  progress: bool) -> dict[str, Any]:
+    layout = default_layout()
+    if adaptive:
+        agent, info = TD3.load(policy, expected_layout_hash=layout.layout_hash)
+        act = agent.select_action
+        module = AdaptiveModule(info.train_avg_reward)
+        buffer = ReplayBuffer(layout.size, 2, ADAPTIVE_BUFFER, seed=seed)
+    else:
+        actor, info = load_actor_only(policy, expected_layout_hash=layout.layout_hash)
+        act = actor.act
+    lateral = bool(info.metadata.get("lateral_reward", False))
+    env = ArlDrivingEnv(scenario, overrides={"reward": {"lateral": lateral}},
+                        map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + episodes))
+    records: list[EpisodeRecord] = []
+    sessions: list[dict[str, Any]] = []
+    for i in range(episodes):
+        obs, info_step = env.reset(seed=seed + i, options={"map_seed": EVAL_SEED_START + i})
+        steering, speed, done = [], [], False
+        while not done:
+            action = np.clip(act(obs), -1.0, 1.0)
+            next_obs, reward, terminated, truncated, info_step = env.step(action)
+            if adaptive:
+                buffer.add(obs, action, next_obs, float(reward), terminated)
+            steering.append(float(action[0]))
+            speed.append(info_step["speed"])
+            obs, done = next_obs, terminated or truncated
+        record = EpisodeRecord(info_step["outcome"], info_step["episode_reward"],
+                               info_step["route_completion"], np.array(steering),
+                               np.array(speed), map_seed=info_step["map_seed"])
+        records.append(record)
+        if adaptive:
+            for request in module.observe_episode(record.reward, record.outcome, record.steps):
+                trained = len(buffer) >= agent.config.batch_size
+                if trained:
+                    agent.train(buffer, request.updates)
+                sessions.append({"episode": i, "rule": request.rule, "updates": request.updates,
+                                 "trained": trained, "reason": request.reason})
+        if progress:
+            print(f"  {scenario} episode {i + 1}/{episodes}: {record.outcome:13s} "
+                  f"reward {record.reward:8.1f}  route {100 * record.route_completion:5.1f} %",
+                  file=sys.stderr, flush=True)
+    summary = summarise(records, dt=env.world.dt)
+    if adaptive:
+        summary["adaptive"] = {"sessions": len(sessions),
+                               "updates": sum(s["updates"] for s in sessions if s["trained"]),
+                               "final_average": module.average, "log": sessions}
+    return summary
+
+
+def evaluate(policy: Path, scenarios: list[str], episodes: int, *, adaptive: bool = False,
+             seed: int = 0, progress: bool = True) -> dict[str, Any]:
+    """Evaluate ``policy`` on each scenario for ``episodes`` held-out maps.
+
+    Returns:
+        ``{"policy", "adaptive", "episodes", "seed", "scenarios": {name: summary}}`` where each
+        summary is :func:`arl_planner.metrics.summarise`'s dict (plus adaptive statistics).
+    """
+    if episodes <= 0:
+        raise ValueError(f"episodes is {episodes}, expected a positive number")
+    results = {name: _run_scenario(policy, name, episodes, adaptive=adaptive, seed=seed,
+                                   progress=progress) for name in scenarios}
+    return {"policy": str(policy), "adaptive": adaptive, "episodes": episodes, "seed": seed,
+            "scenarios": results}
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """A plain-text table of a report: rates with 95 % intervals, reward, smoothness."""
+    head = (f"{'scenario':10s} {'success':>17s} {'crash_veh':>17s} {'crash_obj':>17s} "
+            f"{'out_of_road':>17s} {'timeout':>17s} {'reward':>8s} {'|dsteer|':>8s} "
+            f"{'jerk':>7s} {'km/h':>6s} {'route':>6s}")
+    lines = [head, "-" * len(head)]
+    for name, s in report["scenarios"].items():
+        cells = []
+        for outcome in OUTCOMES:
+            o = s["outcomes"][outcome]
+            cells.append(f"{100 * o['rate']:4.0f}% [{100 * o['ci95'][0]:3.0f},"
+                         f"{100 * o['ci95'][1]:3.0f}]")
+        lines.append(f"{name:10s} " + " ".join(f"{c:>17s}" for c in cells)
+                     + f" {s['reward_mean']:8.1f} {s['steering_delta_mean']:8.3f} "
+                     f"{s['steering_jerk_rms']:7.1f} {3.6 * s['speed_mean']:6.1f} "
+                     f"{100 * s['route_completion_mean']:5.1f}%")
+    return "\n".join(lines)
+
+
+def plot_report(report: dict[str, Any], path: Path) -> Path:
+    """Bar chart of success, collision and out-of-road rates per scenario (the paper's style)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(report["scenarios"])
+    groups = {"success": ["success"], "collision": ["crash_vehicle", "crash_object"],
+              "out of road": ["out_of_road"], "timeout": ["timeout"]}
+    x = np.arange(len(names))
+    width = 0.8 / len(groups)
+    fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(names)), 4))
+    for j, (label, keys) in enumerate(groups.items()):
+        rates = [100 * sum(report["scenarios"][n]["outcomes"][k]["rate"] for k in keys)
+                 for n in names]
+        bars = ax.bar(x + (j - 1.5) * width, rates, width, label=label)
+        ax.bar_label(bars, fmt="%.0f", fontsize=7)
+    ax.set_xticks(x, [n.upper() for n in names])
+    ax.set_ylabel("% of episodes")
+    ax.set_ylim(0, 105)
+    mode = "adaptive" if report["adaptive"] else "static"
+    ax.set_title(f"{Path(report['policy']).name} ({mode}), {report['episodes']} held-out "
+                 "maps per scenario")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

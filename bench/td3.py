@@ -1,0 +1,166 @@
+"""Benchmark our TD3 against Stable-Baselines3's on the planner's network sizes; prints JSON.
+
+Measures updates/s of `TD3.train` (fp32 and bf16 autocast) and of SB3's `TD3.train` on
+pre-filled replay buffers (same 400-300 networks, the authors' hyper-parameters, sampling
+included), for batch sizes 256 and 500, plus `select_action` latency for one 59-dim state.
+Rounds alternate between the implementations; rates are medians over rounds and ratios are
+medians of back-to-back pairs, so drift in machine load hits both sides alike.
+
+    python bench/td3.py [--quick] [--threads N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import stable_baselines3
+import torch
+from stable_baselines3 import TD3 as SB3TD3
+from stable_baselines3.common.logger import configure
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from arl_planner.replay_buffer import ReplayBuffer
+from arl_planner.td3 import TD3, TD3Config
+
+OBS_DIM = 59
+ACTION_DIM = 2
+HIDDEN = (400, 300)
+BUFFER_ROWS = 100_000
+
+
+class _SpacesOnlyEnv(gym.Env):
+    """Just the spaces SB3 needs to build its networks; never stepped."""
+
+    observation_space = gym.spaces.Box(0.0, 1.0, (OBS_DIM,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """Return a zero observation (never called by the benchmark)."""
+        return np.zeros(OBS_DIM, np.float32), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Return a zero transition (never called by the benchmark)."""
+        return np.zeros(OBS_DIM, np.float32), 0.0, False, False, {}
+
+
+def _transitions(rng: np.random.Generator) -> dict[str, np.ndarray]:
+    return {
+        "states": rng.random((BUFFER_ROWS, OBS_DIM), dtype=np.float32),
+        "actions": rng.uniform(-1, 1, (BUFFER_ROWS, ACTION_DIM)).astype(np.float32),
+        "next_states": rng.random((BUFFER_ROWS, OBS_DIM), dtype=np.float32),
+        "rewards": rng.standard_normal(BUFFER_ROWS).astype(np.float32),
+        "dones": (rng.random(BUFFER_ROWS) < 0.01).astype(np.float32),
+    }
+
+
+def _ours(data: dict[str, np.ndarray], batch_size: int, bf16: bool) -> Callable[[int], None]:
+    buffer = ReplayBuffer(OBS_DIM, ACTION_DIM, BUFFER_ROWS, seed=0)
+    buffer.add_batch(**data)
+    agent = TD3(OBS_DIM, ACTION_DIM, 1.0, TD3Config(hidden=HIDDEN, batch_size=batch_size,
+                                                    bf16_autocast=bf16))
+    return lambda n: agent.train(buffer, n)
+
+
+def _sb3(data: dict[str, np.ndarray], batch_size: int) -> Callable[[int], None]:
+    # The authors' hyper-parameters, so both sides do the same work per update.
+    model = SB3TD3("MlpPolicy", _SpacesOnlyEnv(), policy_kwargs={"net_arch": list(HIDDEN)},
+                   buffer_size=BUFFER_ROWS, learning_starts=0, batch_size=batch_size,
+                   policy_delay=2, target_policy_noise=0.5, target_noise_clip=0.2,
+                   device="cpu", seed=0)
+    model.set_logger(configure(None, [""]))
+    rb = model.replay_buffer
+    rb.observations[:, 0] = data["states"]
+    rb.next_observations[:, 0] = data["next_states"]
+    rb.actions[:, 0] = data["actions"]
+    rb.rewards[:, 0] = data["rewards"]
+    rb.dones[:, 0] = data["dones"]
+    rb.full, rb.pos = True, 0
+    return lambda n: model.train(gradient_steps=n, batch_size=batch_size)
+
+
+def _rate(run: Callable[[int], None], updates: int) -> float:
+    start = time.perf_counter()
+    run(updates)
+    return updates / (time.perf_counter() - start)
+
+
+def _updates_per_s(batch_size: int, updates: int, rounds: int) -> dict[str, float]:
+    data = _transitions(np.random.default_rng(0))
+    runs = {"ours_fp32": _ours(data, batch_size, bf16=False),
+            "ours_bf16": _ours(data, batch_size, bf16=True),
+            "sb3": _sb3(data, batch_size)}
+    for run in runs.values():
+        run(max(updates // 10, 4))  # warm-up: allocator, MKL/oneDNN kernel selection
+    rates: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, run in runs.items():
+            rates[name].append(_rate(run, updates))
+    out = {name: round(statistics.median(r), 1) for name, r in rates.items()}
+    # Ratios of back-to-back runs, so a load spike on a shared machine hits both sides.
+    pairs = {"ratio_ours_vs_sb3": ("ours_fp32", "sb3"),
+             "ratio_bf16_vs_sb3": ("ours_bf16", "sb3"),
+             "ratio_bf16_vs_fp32": ("ours_bf16", "ours_fp32")}
+    for key, (num, den) in pairs.items():
+        ratios = [a / b for a, b in zip(rates[num], rates[den], strict=True)]
+        out[key] = round(statistics.median(ratios), 2)
+    return out
+
+
+def _select_action_latency(calls: int) -> dict[str, float]:
+    agent = TD3(OBS_DIM, ACTION_DIM, 1.0, TD3Config(hidden=HIDDEN))
+    state = np.random.default_rng(0).random(OBS_DIM, dtype=np.float32)
+    for _ in range(200):
+        agent.select_action(state)
+    times = np.empty(calls)
+    for i in range(calls):
+        start = time.perf_counter_ns()
+        agent.select_action(state)
+        times[i] = time.perf_counter_ns() - start
+    p50, p99 = np.percentile(times / 1e3, [50, 99])
+    return {"p50_us": round(float(p50), 1), "p99_us": round(float(p99), 1), "calls": calls}
+
+
+def main() -> None:
+    """Parse arguments, run the benchmarks, print one JSON object."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)),
+                        help="torch intra-op threads (default: all cores)")
+    parser.add_argument("--quick", action="store_true", help="fewer updates and rounds")
+    args = parser.parse_args()
+    if args.threads <= 0:
+        parser.error(f"--threads must be positive, got {args.threads}")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    updates, rounds, calls = (40, 3, 2000) if args.quick else (150, 5, 10000)
+
+    result = {
+        "torch": torch.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "cpu": platform.processor() or platform.machine(),
+        "threads": args.threads,
+        "obs_dim": OBS_DIM,
+        "action_dim": ACTION_DIM,
+        "hidden": list(HIDDEN),
+        "updates_per_round": updates,
+        "rounds": rounds,
+        "updates_per_s": {str(b): _updates_per_s(b, updates, rounds) for b in (256, 500)},
+        "select_action": _select_action_latency(calls),
+    }
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
