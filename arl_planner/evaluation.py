@@ -37,8 +37,8 @@ def _run_scenario(policy: Path, scenario: str, episodes: int, *, adaptive: bool,
     else:
         actor, info = load_actor_only(policy, expected_layout_hash=layout.layout_hash)
         act = actor.act
-    lateral = bool(info.metadata.get("lateral_reward", False))
-    env = ArlDrivingEnv(scenario, overrides={"reward": {"lateral": lateral}},
+    # Evaluate with the reward the policy was trained with (it matters for the adaptive rules).
+    env = ArlDrivingEnv(scenario, overrides=info.metadata.get("scenario_overrides"),
                         map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + episodes))
     records: list[EpisodeRecord] = []
     sessions: list[dict[str, Any]] = []

@@ -136,7 +136,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(model.seed)
-    overrides = {"reward": {"lateral": model.lateral_reward}}
+    overrides = model.reward_overrides()
     env = ArlDrivingEnv(model.scenario, overrides=overrides)
     eval_env = ArlDrivingEnv(model.scenario, overrides=overrides, map_seeds=VALIDATION_SEEDS)
     layout = default_layout()
@@ -157,7 +157,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
     metadata = {"observation_layout_hash": layout.layout_hash, "model": asdict(model),
                 "scenario": model.scenario, "git_revision": git_revision(),
                 "command": shlex.join(command) if command else None,
-                "training": model.training, "lateral_reward": model.lateral_reward}
+                "training": model.training, "scenario_overrides": overrides}
 
     def save(name: str, steps: int) -> None:
         average = float(np.mean(rewards)) if rewards else 0.0

@@ -19,6 +19,7 @@ class ModelConfig:
     training: Literal["static", "adaptive"] = field(doc="adaptive keeps training at eval")
     steps: int = field(doc="environment steps of the offline phase", ge=1)
     lateral_reward: bool = field(doc="multiply progress by the lateral factor")
+    reward: dict = field(doc="overrides of the scenario's reward section")
     scenario: str = field(doc="scenario trained on")
     seed: int = field(doc="seed of torch, the env and exploration", ge=0)
     start_timesteps: int = field(doc="random warm-up steps", ge=0)
@@ -27,6 +28,10 @@ class ModelConfig:
     eval_episodes: int = field(doc="episodes per evaluation", ge=1)
     buffer_size: int = field(doc="replay buffer capacity", ge=1)
     td3: dict = field(doc="overrides of TD3Config")
+
+    def reward_overrides(self) -> dict:
+        """Scenario overrides that give the reward this model is trained and evaluated with."""
+        return {"reward": {**self.reward, "lateral": self.lateral_reward}}
 
     def td3_config(self) -> TD3Config:
         """The TD3 hyper-parameters: ``TD3Config`` defaults with this model's overrides."""
