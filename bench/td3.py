@@ -2,7 +2,8 @@
 
 Measures updates/s of `TD3.train` (fp32 and bf16 autocast) and of SB3's `TD3.train` on
 pre-filled replay buffers (same 400-300 networks, the authors' hyper-parameters, sampling
-included), for batch sizes 256 and 500, plus `select_action` latency for one 59-dim state.
+included), for batch sizes 256 and 500, `select_action` latency for one 59-dim state, and the
+env steps/s of the paper's training loop on scenario S1.
 Rounds alternate between the implementations; rates are medians over rounds and ratios are
 medians of back-to-back pairs, so drift in machine load hits both sides alike.
 
@@ -133,6 +134,38 @@ def _select_action_latency(calls: int) -> dict[str, float]:
     return {"p50_us": round(float(p50), 1), "p99_us": round(float(p99), 1), "calls": calls}
 
 
+def _training_loop_s1(steps: int) -> dict[str, float]:
+    """Env steps/s of the paper's loop on S1 (one update per env step, after each episode),
+    with the default policy's settings (batch 256, bf16) and the authors' (batch 500, fp32)."""
+    from arl_planner.training import run_training
+    from arl_sim_bridge.env import ArlDrivingEnv
+
+    out = {}
+    for name, config in (("batch256_bf16", TD3Config(batch_size=256, bf16_autocast=True)),
+                         ("batch500_fp32", TD3Config())):
+        env = ArlDrivingEnv("s1")
+        agent = TD3(OBS_DIM, ACTION_DIM, 1.0, config)
+        buffer = ReplayBuffer(OBS_DIM, ACTION_DIM, steps, seed=0)
+        # Warm-up fills the buffer at env speed; the timed part trains after every episode.
+        warm = config.batch_size
+        run_training(env, agent, buffer, total_steps=warm, start_timesteps=warm, expl_noise=0.1,
+                     seed=0)
+        start = time.perf_counter()
+        result = run_training(env, agent, buffer, total_steps=steps, start_timesteps=0,
+                              expl_noise=0.1, seed=1, train_every_episode=False)
+        out[name] = round(result.total_steps / (time.perf_counter() - start), 1)
+    env = ArlDrivingEnv("s1")
+    env.reset(seed=0)
+    start, n = time.perf_counter(), 0
+    while n < 5 * steps:
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        n += 1
+        if terminated or truncated:
+            env.reset()
+    out["env_only_random_actions"] = round(n / (time.perf_counter() - start), 1)
+    return out
+
+
 def main() -> None:
     """Parse arguments, run the benchmarks, print one JSON object."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -158,6 +191,7 @@ def main() -> None:
         "rounds": rounds,
         "updates_per_s": {str(b): _updates_per_s(b, updates, rounds) for b in (256, 500)},
         "select_action": _select_action_latency(calls),
+        "training_loop_s1_env_steps_per_s": _training_loop_s1(300 if args.quick else 2000),
     }
     print(json.dumps(result, indent=2))
 
