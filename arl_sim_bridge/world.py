@@ -16,7 +16,7 @@ from arl_planner.frame import Frame, Odometry, Scan
 from arl_sim_bridge.block_map import BlockMap, generate_map
 from arl_sim_bridge.geometry import boxes_overlap, ray_box_ranges
 from arl_sim_bridge.reward import RewardTerms, step_reward
-from arl_sim_bridge.scenario import ScenarioConfig
+from arl_sim_bridge.scenario import ScenarioConfig, SensorConfig
 from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, Traffic, place_obstacles
 
 SPAWN_S = 5.0           # spawn this far into the first block [m]
@@ -92,7 +92,10 @@ class World:
         self.steps = 0
         self.command = np.zeros(2)
         self.yaw_rate = 0.0
-        self.local = self._localise(0)
+        spawned = self._localise(0)
+        if spawned is None:
+            raise RuntimeError(f"map {map_seed}: the spawn point is on no lane")
+        self.local: Localisation = spawned
         self.outcome: str | None = None
         self._checkpoint_cache: tuple[int, np.ndarray] = (-1, np.zeros((4, 3)))
 
@@ -154,9 +157,9 @@ class World:
         self.yaw_rate = -(self.ego.heading - previous_heading) / self.dt
         self.steps += 1
 
-        local = self._localise(self.local.edge if self.local else 0)
+        local = self._localise(self.local.edge)
         ego_lanes, ego_s = self._ego_on_through_lanes(local)
-        progress_s = local.route_s if local else self.local.route_s
+        progress_s = (local or self.local).route_s
         self.traffic.step(self.dt, progress_s, ego_lanes, ego_s, self.ego.speed, self.obstacles)
         outcome = self._outcome(local)
         progress, lateral, width = 0.0, 0.0, self.road.lane_width
@@ -188,8 +191,6 @@ class World:
 
     def route_completion(self) -> float:
         """Fraction of the route driven, on the ego's current lane index."""
-        if self.local is None:
-            return 0.0
         k = min(self.local.lane, self.road.lane_count - 1)
         return float(np.clip(self.local.route_s / self.road.total_length[k], 0.0, 1.0))
 
@@ -257,26 +258,18 @@ class World:
 
     def _side(self) -> Scan:
         reach = self.scenario.sensors.side_range
-        local = self.local
-        ranges = np.zeros(2) if local is None else np.clip(
-            [local.right_border, local.left_border], 0.0, reach)
+        ranges = np.clip([self.local.right_border, self.local.left_border], 0.0, reach)
         return Scan(angle_min=-np.pi / 2, angle_increment=np.pi, range_max=reach, ranges=ranges)
 
-    def _lane_chain(self) -> tuple[list[int], int]:
-        """Lane ids of the reference lane and its continuation, and the current lane's index."""
+    def _centerline(self, sensors: SensorConfig) -> np.ndarray:
         local = self.local
-        edge = local.edge if local else 0
-        k = local.lane if local else self.spawn_lane
-        chain = [int(self.road.lane_ids[edge][k])]
-        if k < self.road.lane_count:
-            chain += self.road.through_ids[edge + 1:, k].tolist()
-        return chain, k
-
-    def _centerline(self, sensors) -> np.ndarray:
-        chain, _ = self._lane_chain()
+        # The reference lane, continued along the route (a ramp lane ends with its edge).
+        chain = [int(self.road.lane_ids[local.edge][local.lane])]
+        if local.lane < self.road.lane_count:
+            chain += self.road.through_ids[local.edge + 1:, local.lane].tolist()
         lanes = self.road.lanes
         lengths = lanes.length[chain]
-        start = self.local.s if self.local else SPAWN_S
+        start = local.s
         s = start + np.arange(0.0, sensors.centerline_length + 1e-9, sensors.centerline_spacing)
         ends = np.cumsum(lengths)
         s = s[s <= max(ends[-1], start)]
