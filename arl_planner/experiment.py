@@ -136,7 +136,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(model.seed)
-    overrides = model.reward_overrides()
+    overrides = model.env_overrides()
     env = ArlDrivingEnv(model.scenario, overrides=overrides)
     eval_env = ArlDrivingEnv(model.scenario, overrides=overrides, map_seeds=VALIDATION_SEEDS)
     layout = default_layout()

@@ -19,7 +19,7 @@ class ModelConfig:
     training: Literal["static", "adaptive"] = field(doc="adaptive keeps training at eval")
     steps: int = field(doc="environment steps of the offline phase", ge=1)
     lateral_reward: bool = field(doc="multiply progress by the lateral factor")
-    reward: dict = field(doc="overrides of the scenario's reward section")
+    scenario_overrides: dict = field(doc="merged into the scenario for training and eval")
     scenario: str = field(doc="scenario trained on")
     seed: int = field(doc="seed of torch, the env and exploration", ge=0)
     start_timesteps: int = field(doc="random warm-up steps", ge=0)
@@ -29,9 +29,9 @@ class ModelConfig:
     buffer_size: int = field(doc="replay buffer capacity", ge=1)
     td3: dict = field(doc="overrides of TD3Config")
 
-    def reward_overrides(self) -> dict:
-        """Scenario overrides that give the reward this model is trained and evaluated with."""
-        return {"reward": {**self.reward, "lateral": self.lateral_reward}}
+    def env_overrides(self) -> dict:
+        """Scenario overrides this model is trained and evaluated with."""
+        return merge(self.scenario_overrides, {"reward": {"lateral": self.lateral_reward}})
 
     def td3_config(self) -> TD3Config:
         """The TD3 hyper-parameters: ``TD3Config`` defaults with this model's overrides."""

@@ -93,6 +93,8 @@ class EpisodeConfig:
     """Episode length and control rate."""
 
     max_steps: int = field(doc="steps before a timeout", ge=1)
+    max_stall_steps: int = field(doc="time out after this many steps standing still (0 off)",
+                                 ge=0)
     policy_hz: float = field(doc="control rate [Hz]", gt=0.0, le=100.0)
 
 

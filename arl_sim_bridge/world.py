@@ -21,6 +21,7 @@ from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, Traffic, place
 
 SPAWN_S = 5.0           # spawn this far into the first block [m]
 LOCALISE_WINDOW = 2     # route edges searched on each side of the current one
+STALL_SPEED = 0.5       # below this the ego counts as standing still [m/s]
 
 
 def to_rep103(xy: np.ndarray, yaw: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -90,6 +91,7 @@ class World:
         self.traffic = Traffic(self.road, scenario.traffic, rng)
         self.obstacles = place_obstacles(self.road, scenario.objects, rng)
         self.steps = 0
+        self.stalled = 0  # consecutive steps below STALL_SPEED
         self.command = np.zeros(2)
         self.yaw_rate = 0.0
         spawned = self._localise(0)
@@ -156,6 +158,7 @@ class World:
             self.ego.step(substep)
         self.yaw_rate = -(self.ego.heading - previous_heading) / self.dt
         self.steps += 1
+        self.stalled = self.stalled + 1 if self.ego.speed < STALL_SPEED else 0
 
         local = self._localise(self.local.edge)
         ego_lanes, ego_s = self._ego_on_through_lanes(local)
@@ -216,7 +219,8 @@ class World:
         if (local.route_s >= self.road.total_length[k] - self.scenario.reward.success_distance
                 and local.lane < self.road.lane_count):
             return "success"
-        if self.steps >= self.scenario.episode.max_steps:
+        episode = self.scenario.episode
+        if self.steps >= episode.max_steps or 0 < episode.max_stall_steps <= self.stalled:
             return "timeout"
         return None
 

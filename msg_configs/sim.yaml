@@ -48,4 +48,5 @@ reward:
   success_distance: 5.0       # success within this distance of the final lane's end
 episode:
   max_steps: 1000             # 100 s at 10 Hz, then timeout
+  max_stall_steps: 0          # > 0: also time out after this many steps below 0.5 m/s (0 = off)
   policy_hz: 10.0

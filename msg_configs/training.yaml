@@ -6,7 +6,7 @@ description: TD3 trained the authors' way
 training: static            # static, or adaptive: the adaptive module keeps training at eval
 steps: 1000000              # environment steps of the offline phase
 lateral_reward: false
-reward: {}                  # overrides of the scenario's reward section, e.g. {out_of_road: -5.0}
+scenario_overrides: {}      # merged into the scenario, e.g. {reward: {out_of_road: -5.0}}
 scenario: s1                # scenario trained on (training map seeds 0..999)
 seed: 0
 start_timesteps: 10000      # random warm-up steps
