@@ -160,3 +160,15 @@ def test_idm_stops_behind_a_broken_down_car():
     gap = 100.0 - traffic.route_s[0]   # centre to centre, as highway-env's IDM measures it
     assert S1.traffic.min_gap - 1.0 < gap <= S1.traffic.min_gap + 1.0
     assert traffic.speed[0] < 0.2
+
+
+def test_standing_still_times_out_when_asked():
+    config = load_scenario("straight", {"episode": {"max_stall_steps": 20}})
+    world = _world(config)
+    result = _drive(world, [0.0, -1.0])
+    assert result.outcome == "timeout" and result.truncated
+    assert world.steps == 20
+    moving = _world(config)
+    moving.ego.speed = 5.0
+    for _ in range(30):  # rolling along the lane is not a stall
+        assert moving.step(np.array([0.0, 0.0])).outcome is None
