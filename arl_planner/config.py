@@ -48,6 +48,23 @@ def load_yaml(path: Path | str) -> dict[str, Any]:
     return data
 
 
+def named_file(folder: str, name_or_path: str | Path, what: str) -> Path:
+    """Resolve a ``.yaml`` path as it is, or a name to ``msg_configs/<folder>/<name>.yaml``.
+
+    Raises:
+        ConfigError: For an unknown name, listing the known ones.
+    """
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml"):
+        return path
+    candidate = config_dir() / folder / f"{name_or_path}.yaml"
+    if not candidate.is_file():
+        known = sorted(p.stem for p in (config_dir() / folder).glob("*.yaml"))
+        raise ConfigError(f"unknown {what} {str(name_or_path)!r}; known: {known} "
+                          "or a path to a .yaml file")
+    return candidate
+
+
 def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
     """Deep-merge ``override`` into a copy of ``base``: mappings merge, other values replace."""
     out = dict(base)

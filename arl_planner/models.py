@@ -6,7 +6,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from arl_planner.config import ConfigError, config_dir, field, from_dict, load_yaml, merge
+from arl_planner.config import (
+    ConfigError,
+    config_dir,
+    field,
+    from_dict,
+    load_yaml,
+    merge,
+    named_file,
+)
 from arl_planner.td3 import TD3Config
 
 
@@ -41,25 +49,13 @@ class ModelConfig:
             raise ConfigError(f"model {self.name}: td3: {exc}") from exc
 
 
-def model_path(name_or_path: str | Path) -> Path:
-    """Resolve a model name (``m1``) or a YAML path."""
-    path = Path(name_or_path)
-    if path.suffix in (".yaml", ".yml"):
-        return path
-    candidate = config_dir() / "models" / f"{name_or_path}.yaml"
-    if not candidate.is_file():
-        known = sorted(p.stem for p in (config_dir() / "models").glob("*.yaml"))
-        raise ConfigError(f"unknown model {str(name_or_path)!r}; known: {known} or a .yaml path")
-    return candidate
-
-
 def load_model(name_or_path: str | Path, overrides: dict | None = None) -> ModelConfig:
     """Load a model variant on top of ``msg_configs/training.yaml``.
 
     Raises:
         ConfigError: Naming the file, the field, the bad value and what was expected.
     """
-    path = model_path(name_or_path)
+    path = named_file("models", name_or_path, "model")
     data = merge(load_yaml(config_dir() / "training.yaml"), load_yaml(path))
     if overrides:
         data = merge(data, overrides)

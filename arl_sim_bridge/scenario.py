@@ -6,7 +6,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from arl_planner.config import ConfigError, config_dir, field, from_dict, load_yaml, merge
+from arl_planner.config import (
+    ConfigError,
+    config_dir,
+    field,
+    from_dict,
+    load_yaml,
+    merge,
+    named_file,
+)
 
 BLOCK_TYPES = ("Straight", "Curve", "InRamp", "OutRamp")
 
@@ -124,19 +132,6 @@ class ScenarioConfig:
                     "expected a positive number for every type in map.block_types")
 
 
-def scenario_path(name_or_path: str | Path) -> Path:
-    """Resolve a scenario name (``s1``) or a YAML path to a file path."""
-    path = Path(name_or_path)
-    if path.suffix in (".yaml", ".yml"):
-        return path
-    candidate = config_dir() / "scenarios" / f"{name_or_path}.yaml"
-    if not candidate.is_file():
-        known = sorted(p.stem for p in (config_dir() / "scenarios").glob("*.yaml"))
-        raise ConfigError(f"unknown scenario {str(name_or_path)!r}; known: {known} "
-                          "or a path to a .yaml file")
-    return candidate
-
-
 def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> ScenarioConfig:
     """Load a scenario by name or path, on top of the defaults in ``msg_configs/sim.yaml``.
 
@@ -147,7 +142,7 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Sc
     Raises:
         ConfigError: Naming the file, the field, the bad value and the allowed values.
     """
-    path = scenario_path(name_or_path)
+    path = named_file("scenarios", name_or_path, "scenario")
     data = merge(load_yaml(config_dir() / "sim.yaml"), load_yaml(path))
     if overrides:
         data = merge(data, overrides)
