@@ -12,7 +12,7 @@
 name: default
 description: m3 recipe, -5 terminal penalties, stall timeout, 256-256 nets, 1-hour CPU budget
 training: adaptive
-steps: 500000
+steps: 250000
 lateral_reward: true
 scenario_overrides:
   reward: {out_of_road: -5.0, crash_vehicle: -5.0, crash_object: -5.0}
