@@ -31,6 +31,9 @@ colcon: venv
 	rm -rf build/colcon install log
 	. $(VENV)/bin/activate && colcon --log-base log build --base-paths . --build-base build/colcon --install-base install
 	test -x install/arl_planner/lib/arl_planner/arl
+	test -x install/arl_planner/lib/arl_planner/sim_bridge_node
+	test -x install/arl_planner/lib/arl_planner/planner_node
+	test -x install/arl_planner/lib/arl_planner/adapter_node
 	test -f install/arl_planner/share/arl_planner/msg_configs/observation.yaml
 	@echo "colcon: install/arl_planner/lib/arl_planner holds: $$(ls install/arl_planner/lib/arl_planner | tr '\n' ' ')"
 

@@ -38,6 +38,9 @@ setup(
     entry_points={
         "console_scripts": [
             "arl = arl_planner.cli:main",
+            "sim_bridge_node = arl_sim_bridge.bridge_node:main",
+            "planner_node = arl_planner.planner_node:main",
+            "adapter_node = arl_planner.adapter_node:main",
         ],
     },
 )

@@ -86,6 +86,33 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stack(args: argparse.Namespace) -> int:
+    """Run the bridge, planner and adapter nodes together and summarise the episodes."""
+    from arl_planner.stack import StackOptions, isolated_domain_id, run_stack
+
+    domain = isolated_domain_id() if args.domain_id is None else args.domain_id
+    options = StackOptions(scenario=args.scenario, policy=args.policy, episodes=args.episodes,
+                           seed=args.seed, mode=args.mode, domain_id=domain,
+                           with_adapter=not args.no_adapter)
+    print(f"arl stack: {args.scenario}, {args.episodes} episode(s), {args.mode}, policy "
+          f"{args.policy}, ROS_DOMAIN_ID={domain} (arl retrain --domain-id {domain})",
+          file=sys.stderr, flush=True)
+    if args.log_dir:
+        args.log_dir.mkdir(parents=True, exist_ok=True)
+    summary = run_stack(options, log_dir=args.log_dir)
+    print(json.dumps(summary))
+    return 0 if summary["episodes"] == args.episodes or summary["interrupted_by"] else 1
+
+
+def _retrain(args: argparse.Namespace) -> int:
+    """Call the planner's ~/retrain service and print its response."""
+    from arl_planner.stack import call_retrain
+
+    success, message = call_retrain(args.domain_id, timeout=args.timeout)
+    print(json.dumps({"success": success, "message": message}))
+    return 0 if success else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``arl`` subcommand."""
     parser = argparse.ArgumentParser(prog="arl", description=__doc__)
@@ -120,6 +147,23 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--threads", type=int, help="torch threads")
     evaluate.add_argument("--quiet", action="store_true", help="no per-episode lines")
     evaluate.set_defaults(func=_eval)
+
+    stack = sub.add_parser("stack", help="run the ROS 2 nodes together (no ros2 launch needed)")
+    stack.add_argument("--scenario", default="s1", help="scenario name or YAML path")
+    stack.add_argument("--policy", default="default", help="checkpoint directory or 'default'")
+    stack.add_argument("--episodes", type=int, default=3, help="episodes, then stop")
+    stack.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    stack.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    stack.add_argument("--domain-id", type=int,
+                       help="ROS_DOMAIN_ID (default: an isolated one from the process id)")
+    stack.add_argument("--no-adapter", action="store_true", help="do not start the adapter")
+    stack.add_argument("--log-dir", type=Path, help="write each node's output to <node>.log")
+    stack.set_defaults(func=_stack)
+
+    retrain = sub.add_parser("retrain", help="call the planner's ~/retrain service")
+    retrain.add_argument("--domain-id", type=int, required=True, help="the stack's ROS_DOMAIN_ID")
+    retrain.add_argument("--timeout", type=float, default=10.0, help="seconds to wait")
+    retrain.set_defaults(func=_retrain)
     return parser
 
 

@@ -30,6 +30,14 @@ def to_rep103(xy: np.ndarray, yaw: np.ndarray | float) -> tuple[np.ndarray, np.n
     return xy * np.array([1.0, -1.0]), -np.asarray(yaw, dtype=float)
 
 
+def _scan(angle_min: float, increment: float, range_max: float, ranges: np.ndarray) -> Scan:
+    """A scan at LaserScan's float32 precision, so a frame survives its messages exactly."""
+    f32 = np.float32
+    return Scan(angle_min=float(f32(angle_min)), angle_increment=float(f32(increment)),
+                range_max=float(f32(range_max)),
+                ranges=np.asarray(ranges, dtype=f32).astype(float))
+
+
 class EgoVehicle(Vehicle):
     """highway-env's kinematic bicycle with the scenario's size and speed limits, no reverse."""
 
@@ -145,7 +153,8 @@ class World:
 
     def step(self, action: np.ndarray) -> StepResult:
         """Apply ``[steering, throttle]`` (already validated, in [-1, 1]) for one control step."""
-        self.command = np.asarray(action, dtype=float).copy()
+        # Joy axes are float32: the world applies exactly what the message carries.
+        self.command = np.asarray(action, dtype=np.float32).astype(float)
         ego_cfg = self.scenario.ego
         steering, throttle = self.command
         accel = throttle * (ego_cfg.max_acceleration if throttle > 0 else ego_cfg.max_braking)
@@ -258,12 +267,12 @@ class World:
         ranges = ray_box_ranges(origin, angles=angles, max_range=reach, centers=centers[near],
                                 headings=headings[near], lengths=lengths[near],
                                 widths=widths[near])
-        return Scan(angle_min=0.0, angle_increment=increment, range_max=reach, ranges=ranges)
+        return _scan(0.0, increment, reach, ranges)
 
     def _side(self) -> Scan:
         reach = self.scenario.sensors.side_range
         ranges = np.clip([self.local.right_border, self.local.left_border], 0.0, reach)
-        return Scan(angle_min=-np.pi / 2, angle_increment=np.pi, range_max=reach, ranges=ranges)
+        return _scan(-np.pi / 2, np.pi, reach, ranges)
 
     def _centerline(self, sensors: SensorConfig) -> np.ndarray:
         local = self.local

@@ -50,11 +50,11 @@ def test_run_directory(run):
 
 
 def test_resume_continues_the_step_count(run, tmp_path):
-    root, model, _ = run
+    root, _, _ = run
     longer = load_model(root / "tiny.yaml", {"steps": 600})
     summary = train_model(longer, tmp_path / "resumed", resume=root / "out" / "last", threads=1)
     assert summary["steps"] == 200 and summary["steps_trained"] == 600
-    agent, info = TD3.load(tmp_path / "resumed" / "last", expected_layout_hash=None)
+    _, info = TD3.load(tmp_path / "resumed" / "last", expected_layout_hash=None)
     assert info.steps_trained == 600
     with pytest.raises(ValueError, match="already has 600 steps"):
         train_model(longer, tmp_path / "again", resume=tmp_path / "resumed" / "last")

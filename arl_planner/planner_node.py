@@ -1,0 +1,261 @@
+"""``arl_planner`` node: assembles frames from the standard topics, runs the TD3 actor on the
+shared observation, publishes ``/arl/cmd``, learns from the stream and serves ``~/retrain``."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+import torch
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Joy, LaserScan
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension, MultiArrayLayout
+from std_srvs.srv import Trigger
+
+from arl_planner import ros_io
+from arl_planner.config import ConfigError
+from arl_planner.learner import OnlineLearner
+from arl_planner.observation import ObservationError, build_observation, default_layout
+from arl_planner.policy import resolve_policy
+from arl_planner.stream import FrameAssembler, TransitionCollector
+from arl_planner.td3 import TD3, Actor, CheckpointError, load_actor_only
+from arl_planner.topics import FRAME_TOPICS, default_topics
+
+SAFE_COMMAND = (0.0, -1.0)
+MSG_TYPES = {"odom": Odometry, "lidar": LaserScan, "side": LaserScan, "centerline": PathMsg,
+             "checkpoints": PathMsg, "cmd_applied": Joy}
+
+
+def _int_range(text: str, lo: int, hi: int, read_only: bool = False) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, read_only=read_only,
+                               integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)])
+
+NODE_NAME = "arl_planner"
+
+
+class Planner(Node):
+    """The TD3 planner (see docs/architecture.md, "ROS nodes")."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.declare_parameter("policy", "default", ParameterDescriptor(
+            description="checkpoint directory, or 'default' for the shipped policy",
+            read_only=True))
+        self.declare_parameter("retrain.updates", 10, _int_range(
+            "TD3 updates per ~/retrain session", 1, 1_000_000))
+        self.declare_parameter("retrain.min_transitions", 0, _int_range(
+            "transitions needed before a session (at least one batch)", 0, 10_000_000))
+        self.declare_parameter("buffer_capacity", 100_000, _int_range(
+            "replay buffer capacity", 1, 10_000_000, read_only=True))
+        self.declare_parameter("watchdog_timeout", 0.5, ParameterDescriptor(
+            description="no complete frame for this long [s]: publish the safe command",
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
+        self.declare_parameter("save_after_retrain", False, ParameterDescriptor(
+            description="save a checkpoint to save_dir after each session"))
+        self.declare_parameter("save_dir", "", ParameterDescriptor(
+            description="checkpoint directory written after sessions"))
+        self.declare_parameter("publish_observation", False, ParameterDescriptor(
+            description="debug: publish each observation on /arl/planner/observation",
+            read_only=True))
+        torch.set_num_threads(1)  # inference of one state; the learner shares the cores
+        self.actor_only: Actor | None = None
+        self.no_learning = ""
+        self.topics = default_topics()
+        self.learner, self.refusal = self._load(self.get_parameter("policy").value)
+        self.layout = default_layout()
+        self.assembler = FrameAssembler(FRAME_TOPICS)
+        self.collector = TransitionCollector()
+        self.frames = self.safe_commands = 0
+        self.last_reason = self.refusal or ""
+        self._last_frame_at = time.monotonic()
+        self._last_stamp: int | None = None
+        self._watchdog_fired = False
+        self._logged_at = 0.0
+        qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
+        self.cmd_pub = self.create_publisher(Joy, self.topics.cmd.name, qos["cmd"])
+        self.status_pub = self.create_publisher(DiagnosticArray, self.topics.planner_status.name,
+                                                qos["planner_status"])
+        self.obs_pub = self.create_publisher(
+            Float32MultiArray, self.topics.planner_observation.name, qos["planner_observation"]
+        ) if self.get_parameter("publish_observation").value else None
+        for key in FRAME_TOPICS:
+            self.create_subscription(MSG_TYPES[key], self.topics.topics[key].name,
+                                     lambda msg, key=key: self._on_part(key, msg), qos[key])
+        self.create_subscription(DiagnosticArray, self.topics.episode_step.name, self._on_step,
+                                 qos["episode_step"])
+        self.create_service(Trigger, "~/retrain", self._on_retrain)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)  # must tick while sim time stalls
+        self.create_timer(0.1, self._on_watchdog, clock=steady)
+        self.create_timer(1.0, self._publish_status, clock=steady)
+        self._publish_status()
+
+    def _load(self, policy: str) -> tuple[OnlineLearner | None, str | None]:
+        layout_hash = default_layout().layout_hash
+        try:
+            path = resolve_policy(policy)
+        except FileNotFoundError as exc:
+            return None, self._refuse(f"refused policy {policy!r}: {exc}")
+        try:
+            agent, info = TD3.load(path, expected_layout_hash=layout_hash)
+        except CheckpointError as exc:
+            try:  # an inference-only checkpoint (actor + policy.json) still drives
+                self.actor_only, _ = load_actor_only(path, expected_layout_hash=layout_hash)
+            except CheckpointError as actor_exc:
+                return None, self._refuse(f"refused policy {policy!r}: {actor_exc}")
+            self.no_learning = f"policy {policy!r} cannot be trained: {exc}"
+            self.get_logger().warning(f"{self.no_learning}; driving with its actor only")
+            return None, None
+        self.get_logger().info(f"loaded policy {path} (trained {info.steps_trained} steps)")
+        return OnlineLearner(agent, info, capacity=self.get_parameter("buffer_capacity").value,
+                             min_transitions=self.get_parameter(
+                                 "retrain.min_transitions").value), None
+
+    def _refuse(self, reason: str) -> str:
+        reason += "; publishing safe commands only"
+        self.get_logger().error(reason)
+        return reason
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name == "watchdog_timeout" and not (
+                    isinstance(p.value, float) and 0.01 <= p.value <= 60.0):
+                return SetParametersResult(successful=False, reason=(
+                    f"watchdog_timeout {p.value!r}, expected a float in [0.01, 60] s"))
+        return SetParametersResult(successful=True)
+
+    # --- driving ---------------------------------------------------------------------------
+
+    def _safe(self, stamp_ns: int, reason: str) -> None:
+        self.safe_commands += 1
+        # A new reason is always logged; a repeated one at most once a second.
+        if reason != self.last_reason or time.monotonic() - self._logged_at > 1.0:
+            self.get_logger().warning(f"safe command for stamp {stamp_ns}: {reason}")
+            self._logged_at = time.monotonic()
+        self.last_reason = reason
+        self.cmd_pub.publish(ros_io.joy_message(SAFE_COMMAND, stamp_ns))
+
+    def _on_part(self, key: str, msg: object) -> None:
+        stamp = ros_io.from_time(msg.header.stamp)
+        parts = self.assembler.add(key, stamp, msg)
+        if parts is None:
+            return
+        self.frames += 1
+        self._last_frame_at, self._last_stamp, self._watchdog_fired = time.monotonic(), stamp, False
+        self.assembler.discard_up_to(stamp)
+        try:
+            frame = ros_io.frame_from_messages(ros_io.FrameMessages(**parts))
+            obs = build_observation(frame, self.layout)
+        except ObservationError as exc:
+            self._safe(stamp, f"malformed frame: {exc}")
+            return
+        if self.obs_pub is not None:
+            self.obs_pub.publish(Float32MultiArray(
+                layout=MultiArrayLayout(dim=[MultiArrayDimension(
+                    label=f"stamp_ns={stamp}", size=len(obs), stride=len(obs))]),
+                data=obs.tolist()))
+        actor = self.learner.actor if self.learner else self.actor_only
+        if actor is None:
+            self._safe(stamp, self.refusal or "no policy")
+            return
+        self.cmd_pub.publish(ros_io.joy_message(actor.act(obs), stamp))
+        self._learn(self.collector.observation(stamp, obs, frame.cmd_applied))
+
+    def _on_step(self, msg: DiagnosticArray) -> None:
+        self._learn(self.collector.step(ros_io.from_time(msg.header.stamp),
+                                        ros_io.diagnostic_values(msg)))
+
+    def _learn(self, transition: object) -> None:
+        if transition is not None and self.learner is not None:
+            self.learner.add(transition)
+
+    def _on_watchdog(self) -> None:
+        timeout = self.get_parameter("watchdog_timeout").value
+        pending = self.assembler.newest_incomplete()
+        if self._watchdog_fired or time.monotonic() - self._last_frame_at < timeout:
+            return
+        if pending is None and self._last_stamp is None:
+            return  # nothing has ever arrived: no stream to guard yet
+        self._watchdog_fired = True
+        if pending is not None:
+            stamp, missing = pending
+            self.assembler.discard_up_to(stamp)
+            self._safe(stamp, f"no complete frame for {timeout} s: missing {missing}")
+        else:
+            self._safe(self._last_stamp, f"no frame for {timeout} s: inputs stopped arriving")
+
+    # --- learning --------------------------------------------------------------------------
+
+    def _on_retrain(self, _request: Trigger.Request, response: Trigger.Response
+                    ) -> Trigger.Response:
+        if self.learner is None:
+            response.success, response.message = False, self.refusal or self.no_learning
+            return response
+        save = Path(self.get_parameter("save_dir").value or "runs/planner") \
+            if self.get_parameter("save_after_retrain").value else None
+        response.success, response.message = self.learner.start(
+            self.get_parameter("retrain.updates").value, save_dir=save,
+            on_done=self._on_session_done)
+        self.get_logger().info(f"~/retrain: {response.message}")
+        self._publish_status()
+        return response
+
+    def _on_session_done(self, message: str) -> None:
+        self.get_logger().info(message)
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        learner = self.learner
+        values = {"policy": self.get_parameter("policy").value,
+                  "policy_version": learner.version if learner else -1,
+                  "training_state": learner.state if learner else (
+                      "refused" if self.refusal else "inference_only"),
+                  "buffer_size": len(learner.buffer) if learner else 0,
+                  "updates_done": learner.updates_done if learner else 0,
+                  "frames": self.frames, "safe_commands": self.safe_commands,
+                  "last_reason": self.last_reason,
+                  "last_session": learner.last_message if learner else ""}
+        level = DiagnosticStatus.ERROR if self.refusal else DiagnosticStatus.OK
+        stamp = self._last_stamp or 0
+        self.status_pub.publish(ros_io.diagnostic_array("arl_planner", values, stamp,
+                                                        level=level))
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the planner until shutdown."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = Planner()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (InvalidParameterValueException, ConfigError, OSError, ValueError) as exc:
+        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)  # a bad parameter
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        raise SystemExit(code)
+
+
+if __name__ == "__main__":
+    main()

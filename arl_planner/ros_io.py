@@ -1,0 +1,264 @@
+"""Pure conversions between the stack's plain data and ROS 2 messages (no ``rclpy.init``).
+
+A :class:`~arl_planner.frame.Frame` becomes Odometry, two LaserScans, two Paths and a Joy that
+share one header stamp, and back. Poses keep their yaw bit-exactly: the quaternion is nudged by a
+few ulps until :func:`quaternion_yaw` gives the yaw back. LaserScan and Joy fields are float32
+by definition; the simulator produces scans and commands at that precision, so a frame
+survives the round trip exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+from nav_msgs.msg import Odometry, Path
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Joy, LaserScan
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from arl_planner import frame as plain
+from arl_planner.observation import ObservationError
+from arl_planner.topics import QosSpec
+
+MAP_FRAME = "map"
+BASE_FRAME = "base_link"
+_NUDGES = (0, 1, -1, 2, -2, 3, -3, 4, -4)
+
+
+def qos_profile(spec: QosSpec) -> QoSProfile:
+    """The rclpy QoS profile of a :class:`~arl_planner.topics.QosSpec`."""
+    return QoSProfile(
+        depth=spec.depth,
+        reliability={"reliable": ReliabilityPolicy.RELIABLE,
+                     "best_effort": ReliabilityPolicy.BEST_EFFORT}[spec.reliability],
+        durability={"volatile": DurabilityPolicy.VOLATILE,
+                    "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}[spec.durability],
+        history={"keep_last": HistoryPolicy.KEEP_LAST,
+                 "keep_all": HistoryPolicy.KEEP_ALL}[spec.history])
+
+
+def to_time(stamp_ns: int) -> Time:
+    """builtin_interfaces/Time of a non-negative nanosecond stamp."""
+    if stamp_ns < 0:
+        raise ValueError(f"stamp {stamp_ns} ns is negative, expected >= 0")
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def from_time(stamp: Time) -> int:
+    """Nanoseconds of a builtin_interfaces/Time."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def header(stamp_ns: int, frame_id: str = MAP_FRAME) -> Header:
+    """A std_msgs/Header."""
+    return Header(stamp=to_time(stamp_ns), frame_id=frame_id)
+
+
+def quaternion_yaw(q: Quaternion) -> float:
+    """Yaw of a quaternion about z (``2 atan2(z, w)``; exact for quaternions from here)."""
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+def yaw_quaternion(yaw: float) -> Quaternion:
+    """A z-axis quaternion whose :func:`quaternion_yaw` is ``yaw`` bit for bit.
+
+    Exact for yaw in (-2 pi, 2 pi]; outside that range the yaw comes back wrapped by 2 pi.
+    """
+    half = yaw / 2.0
+    z0, w0 = math.sin(half), math.cos(half)
+    # sin/cos/atan2 each round, so the plain quaternion can miss the yaw by an ulp or two;
+    # a few ulps of z and w (|q| stays 1 to 1e-15) reach the exact value.
+    for dz in _NUDGES:
+        z = _ulps(z0, dz)
+        for dw in _NUDGES:
+            w = _ulps(w0, dw)
+            if math.atan2(z, w) == half:
+                return Quaternion(x=0.0, y=0.0, z=z, w=w)
+    return Quaternion(x=0.0, y=0.0, z=z0, w=w0)
+
+
+def _ulps(value: float, n: int) -> float:
+    for _ in range(abs(n)):
+        value = math.nextafter(value, math.inf if n > 0 else -math.inf)
+    return value
+
+
+def _pose(x: float, y: float, yaw: float) -> Pose:
+    return Pose(position=Point(x=float(x), y=float(y), z=0.0), orientation=yaw_quaternion(yaw))
+
+
+def _pose_xyyaw(pose: Pose) -> tuple[float, float, float]:
+    return pose.position.x, pose.position.y, quaternion_yaw(pose.orientation)
+
+
+@dataclass
+class FrameMessages:
+    """The six messages of one frame, all stamped with the frame's stamp."""
+
+    odom: Odometry
+    lidar: LaserScan
+    side: LaserScan
+    centerline: Path
+    checkpoints: Path
+    cmd_applied: Joy
+
+
+def scan_message(scan: plain.Scan, stamp_ns: int, frame_id: str = BASE_FRAME) -> LaserScan:
+    """A sensor_msgs/LaserScan of a :class:`~arl_planner.frame.Scan` (float32 fields)."""
+    ranges = np.asarray(scan.ranges, dtype=np.float32)
+    angle_max = scan.angle_min + scan.angle_increment * max(len(ranges) - 1, 0)
+    # Rounded here, as DDS would round them, so in-process and received messages are equal.
+    f32 = np.float32
+    return LaserScan(header=header(stamp_ns, frame_id), angle_min=float(f32(scan.angle_min)),
+                     angle_max=float(f32(angle_max)),
+                     angle_increment=float(f32(scan.angle_increment)), range_min=0.0,
+                     range_max=float(f32(scan.range_max)), ranges=ranges.tolist())
+
+
+def path_message(poses: np.ndarray, stamp_ns: int) -> Path:
+    """A nav_msgs/Path of (N, 3) ``x, y, yaw`` poses in ``map``."""
+    head = header(stamp_ns)
+    return Path(header=head, poses=[PoseStamped(header=head, pose=_pose(x, y, yaw))
+                                    for x, y, yaw in np.asarray(poses, dtype=float).tolist()])
+
+
+def joy_message(axes: Any, stamp_ns: int) -> Joy:
+    """A sensor_msgs/Joy with ``axes = [steering, throttle]`` (float32)."""
+    return Joy(header=header(stamp_ns, BASE_FRAME),
+               axes=np.asarray(axes, dtype=np.float32).reshape(-1).tolist())
+
+
+def frame_messages(frame: plain.Frame) -> FrameMessages:
+    """The messages the bridge publishes for one frame."""
+    stamp, odom = frame.stamp_ns, frame.odom
+    msg = Odometry(header=header(stamp), child_frame_id=BASE_FRAME)
+    msg.pose.pose = _pose(odom.x, odom.y, odom.yaw)
+    msg.twist.twist.linear.x = float(odom.speed)
+    msg.twist.twist.angular.z = float(odom.yaw_rate)
+    return FrameMessages(odom=msg, lidar=scan_message(frame.lidar, stamp),
+                         side=scan_message(frame.side, stamp),
+                         centerline=path_message(frame.centerline, stamp),
+                         checkpoints=path_message(frame.checkpoints, stamp),
+                         cmd_applied=joy_message(frame.cmd_applied, stamp))
+
+
+def pose_stamped(frame: plain.Frame) -> PoseStamped:
+    """The ego pose of a frame as geometry_msgs/PoseStamped (for visualisation)."""
+    return PoseStamped(header=header(frame.stamp_ns),
+                       pose=_pose(frame.odom.x, frame.odom.y, frame.odom.yaw))
+
+
+def _scan(msg: LaserScan) -> plain.Scan:
+    return plain.Scan(angle_min=float(msg.angle_min), angle_increment=float(msg.angle_increment),
+                      range_max=float(msg.range_max),
+                      ranges=np.asarray(msg.ranges, dtype=np.float32).astype(float))
+
+
+def _path(msg: Path) -> np.ndarray:
+    return np.array([_pose_xyyaw(p.pose) for p in msg.poses], dtype=float).reshape(-1, 3)
+
+
+def frame_from_messages(msgs: FrameMessages) -> plain.Frame:
+    """Rebuild the :class:`~arl_planner.frame.Frame` from its six messages.
+
+    Raises:
+        ObservationError: If the messages do not share one stamp.
+    """
+    stamps = {name: from_time(getattr(msgs, name).header.stamp)
+              for name in ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")}
+    if len(set(stamps.values())) != 1:
+        raise ObservationError(f"frame messages carry different stamps {stamps}, expected one")
+    x, y, yaw = _pose_xyyaw(msgs.odom.pose.pose)
+    twist = msgs.odom.twist.twist
+    odom = plain.Odometry(x=x, y=y, yaw=yaw, speed=twist.linear.x, yaw_rate=twist.angular.z)
+    return plain.Frame(stamp_ns=stamps["odom"], odom=odom, lidar=_scan(msgs.lidar),
+                       side=_scan(msgs.side), centerline=_path(msgs.centerline),
+                       checkpoints=_path(msgs.checkpoints),
+                       cmd_applied=np.asarray(msgs.cmd_applied.axes, dtype=np.float32)
+                       .astype(float))
+
+
+# --- diagnostics ---------------------------------------------------------------------------
+
+def _text(value: Any) -> str:
+    if isinstance(value, float | np.floating):
+        return repr(float(value))  # repr round-trips a float exactly
+    return str(value)
+
+
+def diagnostic_array(name: str, values: Mapping[str, Any], stamp_ns: int, *,
+                     message: str = "", level: bytes = DiagnosticStatus.OK) -> DiagnosticArray:
+    """A DiagnosticArray with one status ``name`` holding ``values`` as key/value strings."""
+    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id="arl",
+                              values=[KeyValue(key=k, value=_text(v)) for k, v in values.items()])
+    return DiagnosticArray(header=header(stamp_ns), status=[status])
+
+
+def diagnostic_values(msg: DiagnosticArray) -> dict[str, str]:
+    """The key/value pairs of every status of ``msg``, plus ``name``/``message`` of the first."""
+    out: dict[str, str] = {}
+    for status in msg.status:
+        out.update({kv.key: kv.value for kv in status.values})
+    if msg.status:
+        out.setdefault("name", msg.status[0].name)
+        out.setdefault("message", msg.status[0].message)
+    return out
+
+
+# --- visualisation -------------------------------------------------------------------------
+
+def _marker(ns: str, ident: int, kind: int, stamp_ns: int, rgba: tuple[float, ...]) -> Marker:
+    marker = Marker(header=header(stamp_ns), ns=ns, id=ident, type=kind, action=Marker.ADD)
+    marker.pose.orientation.w = 1.0
+    marker.color.r, marker.color.g, marker.color.b, marker.color.a = rgba
+    return marker
+
+
+def world_markers(world: Any, stamp_ns: int, *, road: bool = True,
+                  spacing: float = 2.0) -> MarkerArray:
+    """Lanes, road edges, vehicles and objects of a :class:`~arl_sim_bridge.world.World`.
+
+    Args:
+        world: The world to draw.
+        stamp_ns: Stamp of every marker.
+        road: Include the (static) lane centre lines and road edges.
+        spacing: Sampling distance along lanes [m].
+    """
+    from arl_sim_bridge.world import to_rep103  # the one frame conversion
+
+    markers: list[Marker] = []
+    if road:
+        lanes = world.road.lanes
+        for lane_id in range(len(lanes.length)):
+            s = np.append(np.arange(0.0, lanes.length[lane_id], spacing), lanes.length[lane_id])
+            ids = np.full(len(s), lane_id)
+            for ns, lat, rgba, width in (
+                    ("lanes", 0.0, (0.6, 0.6, 0.6, 0.6), 0.1),
+                    ("road_edges_left", -lanes.width[lane_id] / 2, (1.0, 1.0, 1.0, 1.0), 0.15),
+                    ("road_edges_right", lanes.width[lane_id] / 2, (1.0, 1.0, 1.0, 1.0), 0.15)):
+                xy, _ = to_rep103(*lanes.pose(ids, s, lat))
+                marker = _marker(ns, lane_id, Marker.LINE_STRIP, stamp_ns, rgba)
+                marker.scale.x = width
+                marker.points = [Point(x=x, y=y, z=0.0) for x, y in xy.tolist()]
+                markers.append(marker)
+    centers, headings, lengths, widths = world.boxes()
+    n_vehicles = len(world.traffic)
+    for i, ((x, y), yaw, length, width) in enumerate(zip(centers.tolist(), headings.tolist(),
+                                                         lengths.tolist(), widths.tolist(),
+                                                         strict=True)):
+        vehicle = i < n_vehicles
+        marker = _marker("vehicles" if vehicle else "objects", i, Marker.CUBE, stamp_ns,
+                         (0.2, 0.4, 1.0, 1.0) if vehicle else (1.0, 0.5, 0.0, 1.0))
+        marker.pose = _pose(x, y, yaw)
+        marker.scale.x, marker.scale.y, marker.scale.z = length, width, 1.5
+        markers.append(marker)
+    return MarkerArray(markers=markers)

@@ -1,0 +1,209 @@
+"""``arl stack`` and ``arl retrain`` for pip installs (no ``ros2 launch`` / ``ros2 service``):
+start the three nodes as processes on one ROS domain, report outcomes, stop cleanly."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from arl_planner.config import config_dir
+
+NODES = (("sim_bridge", "arl_sim_bridge.bridge_node", "sim_bridge.yaml"),
+         ("arl_planner", "arl_planner.planner_node", "arl_planner.yaml"),
+         ("arl_adapter", "arl_planner.adapter_node", "arl_adapter.yaml"))
+
+
+def isolated_domain_id() -> int:
+    """A ROS domain in 10..99 derived from the process id (separate runs rarely collide)."""
+    return 10 + os.getpid() % 90
+
+
+def ros_env(domain_id: int, *, localhost: bool = True) -> dict[str, str]:
+    """This process's environment with the domain set (and discovery kept on this machine)."""
+    if not 0 <= domain_id <= 101:
+        raise ValueError(f"ROS domain id {domain_id} is out of range, expected 0..101")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1")
+    if localhost:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+@dataclass
+class StackOptions:
+    """What ``arl stack`` runs."""
+
+    scenario: str = "s1"
+    policy: str = "default"
+    episodes: int = 3
+    seed: int = 0
+    mode: str = "lockstep"
+    domain_id: int | None = None
+    with_adapter: bool = True
+    params: dict[str, dict[str, str]] = field(default_factory=dict)
+    """Extra ``-p name:=value`` per node name."""
+
+
+def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
+    """(node name, argv) of every node, with its parameter file and the options."""
+    own = {"sim_bridge": {"scenario": options.scenario, "seed": str(options.seed),
+                          "mode": options.mode, "episode_limit": str(options.episodes)},
+           "arl_planner": {"policy": options.policy},
+           "arl_adapter": {"policy": options.policy}}
+    commands = []
+    for name, module, params_file in NODES:
+        if name == "arl_adapter" and not options.with_adapter:
+            continue
+        argv = [sys.executable, "-m", module, "--ros-args", "--params-file",
+                str(config_dir() / "params" / params_file)]
+        for key, value in {**own[name], **options.params.get(name, {})}.items():
+            argv += ["-p", f"{key}:={value}"]
+        commands.append((name, argv))
+    return commands
+
+
+class Processes:
+    """Child processes in their own sessions, so that signals reach them only through us."""
+
+    def __init__(self, commands: list[tuple[str, list[str]]], env: dict[str, str],
+                 log_dir: Path | None = None) -> None:
+        self.children: dict[str, subprocess.Popen] = {}
+        for name, argv in commands:
+            out = open(log_dir / f"{name}.log", "w") if log_dir else None  # noqa: SIM115
+            self.children[name] = subprocess.Popen(argv, env=env, stdout=out,
+                                                   stderr=subprocess.STDOUT if out else None,
+                                                   start_new_session=True)
+
+    def exited(self) -> dict[str, int]:
+        """Children that have exited, with their exit codes."""
+        return {n: p.returncode for n, p in self.children.items() if p.poll() is not None}
+
+    def signal(self, sig: int) -> None:
+        """Forward ``sig`` to every running child."""
+        for proc in self.children.values():
+            if proc.poll() is None:
+                proc.send_signal(sig)
+
+    def stop(self, timeout: float = 10.0) -> dict[str, int]:
+        """SIGINT every child, wait up to ``timeout`` s, then kill; return the exit codes."""
+        self.signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        for proc in self.children.values():
+            try:
+                proc.wait(max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        return {n: p.returncode for n, p in self.children.items()}
+
+
+def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
+              log_dir: Path | None = None) -> dict:
+    """Run the stack until the bridge's episode limit or a signal; return a summary.
+
+    Each episode outcome is echoed as it arrives.
+    """
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from arl_planner import ros_io
+    from arl_planner.topics import default_topics
+
+    domain = isolated_domain_id() if options.domain_id is None else options.domain_id
+    env = ros_env(domain)
+    stop_signal: list[int] = []
+    previous = {s: signal.signal(s, lambda num, _f: stop_signal.append(num))
+                for s in (signal.SIGINT, signal.SIGTERM)}
+    outcomes: list[dict[str, str]] = []
+    start = time.monotonic()
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    procs = Processes(node_commands(options), env, log_dir)
+    try:
+        node = rclpy.create_node("arl_stack", context=context)
+        spec = default_topics().episode_outcome
+
+        def on_outcome(msg: DiagnosticArray) -> None:
+            values = ros_io.diagnostic_values(msg)
+            outcomes.append(values)
+            echo(f"episode {values.get('episode')}: {values.get('outcome')}  reward "
+                 f"{float(values.get('reward', 'nan')):.2f}  steps {values.get('steps')}  "
+                 f"route {100 * float(values.get('route_completion', 'nan')):.1f} %")
+
+        node.create_subscription(DiagnosticArray, spec.name, on_outcome,
+                                 ros_io.qos_profile(spec.qos))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        while not stop_signal and len(outcomes) < options.episodes:
+            executor.spin_once(timeout_sec=0.1)
+            if procs.exited():
+                break
+        # The bridge may exit right after its last outcome: give the message a moment to land.
+        grace = time.monotonic() + 2.0
+        while not stop_signal and len(outcomes) < options.episodes and time.monotonic() < grace:
+            executor.spin_once(timeout_sec=0.1)
+        early = procs.exited()
+        if stop_signal:
+            procs.signal(stop_signal[0])
+        codes = procs.stop()
+        node.destroy_node()
+    finally:
+        if any(p.poll() is None for p in procs.children.values()):
+            procs.stop()
+        rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    counts = Counter(o.get("outcome") for o in outcomes)
+    rewards = [float(o["reward"]) for o in outcomes if "reward" in o]
+    return {"scenario": options.scenario, "policy": options.policy, "mode": options.mode,
+            "domain_id": domain, "episodes": len(outcomes), "outcomes": dict(counts),
+            "reward_mean": sum(rewards) / len(rewards) if rewards else None,
+            "wall_s": round(time.monotonic() - start, 2),
+            "interrupted_by": signal.Signals(stop_signal[0]).name if stop_signal else None,
+            "exited_early": {n: c for n, c in early.items() if n != "sim_bridge" or c},
+            "exit_codes": codes}
+
+
+def call_retrain(domain_id: int, timeout: float = 10.0) -> tuple[bool, str]:
+    """Call the planner's ``~/retrain`` on ``domain_id``; return (success, message).
+
+    Raises:
+        TimeoutError: If the service does not appear or answer within ``timeout`` s.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from std_srvs.srv import Trigger
+
+    from arl_planner.topics import default_topics
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node("arl_retrain_client", context=context)
+        name = default_topics().services["retrain"].name
+        client = node.create_client(Trigger, name)
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError(f"service {name} is not available on ROS domain {domain_id} "
+                               f"after {timeout} s (is the planner running there?)")
+        future = client.call_async(Trigger.Request())
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin_until_future_complete(future, timeout_sec=timeout)
+        if not future.done():
+            raise TimeoutError(f"service {name} did not answer within {timeout} s")
+        response = future.result()
+        node.destroy_node()
+        return bool(response.success), str(response.message)
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -1,0 +1,234 @@
+"""``sim_bridge`` node: owns the simulation, publishes the frame topics and sim time, applies
+commands in lockstep or realtime, and reports step rewards, episode outcomes and crashes."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Joy
+from std_srvs.srv import Trigger
+
+from arl_planner import ros_io
+from arl_planner.config import ConfigError
+from arl_planner.frame import Frame
+from arl_planner.topics import FRAME_TOPICS, default_topics
+from arl_sim_bridge.scenario import load_scenario
+from arl_sim_bridge.stepper import SAFE_COMMAND, Stepper, sanitize_command
+
+MODES = ("lockstep", "realtime")
+NOT_PUBLISHED = ("cmd", "planner_status", "adapter_decisions", "planner_observation")
+
+
+def _describe(text: str, *, lo: float | None = None, hi: float | None = None,
+              integer: bool = False, read_only: bool = False) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=text, read_only=read_only)
+    if integer and lo is not None:
+        descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+    elif lo is not None:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
+    return descriptor
+
+NODE_NAME = "sim_bridge"
+
+
+class SimBridge(Node):
+    """The simulator bridge (see docs/architecture.md, "ROS nodes")."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.declare_parameter("scenario", "s1", _describe(
+            "scenario name (msg_configs/scenarios) or YAML path", read_only=True))
+        self.declare_parameter("seed", 0, _describe("seed of the first episode", lo=0,
+                                                    hi=2**31 - 1, integer=True, read_only=True))
+        self.declare_parameter("mode", "lockstep", _describe("lockstep or realtime",
+                                                             read_only=True))
+        self.declare_parameter("rate", 10.0, _describe("realtime step rate [Hz]", lo=0.1,
+                                                       hi=1000.0, read_only=True))
+        self.declare_parameter("cmd_timeout", 1.0, _describe(
+            "lockstep: wait this long for the answer, then repeat the frame; realtime: a command "
+            "older than this is replaced by the safe stop [s]", lo=0.01, hi=60.0))
+        self.declare_parameter("episode_limit", 0, _describe(
+            "stop after this many episodes (0: never)", lo=0, hi=1_000_000, integer=True))
+        self.declare_parameter("markers_every", 10, _describe(
+            "publish /arl/viz/markers every this many steps (0: only at episode start)", lo=0,
+            hi=10_000, integer=True))
+        param = self.get_parameter
+        self.mode = param("mode").value
+        self.sim = Stepper(param("scenario").value, param("seed").value)
+        self.topics = default_topics()
+        self.pubs = {key: self.create_publisher(_msg_type(spec.type), spec.name,
+                                                ros_io.qos_profile(spec.qos))
+                     for key, spec in self.topics.topics.items()
+                     if key not in NOT_PUBLISHED}
+        cmd = self.topics.cmd
+        self.create_subscription(Joy, cmd.name, self._on_cmd, ros_io.qos_profile(cmd.qos))
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.finished = False
+        self.started = False
+        self.timeouts = 0
+        self._sent_at = 0.0
+        self._latest: tuple[Joy, float] | None = None
+        period = 1.0 / param("rate").value if self.mode == "realtime" else 0.02
+        self.timer = self.create_timer(period, self._on_timer)
+
+    # --- parameters ------------------------------------------------------------------------
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name == "mode" and p.value not in MODES:
+                return SetParametersResult(successful=False,
+                                           reason=f"mode {p.value!r}, expected one of {MODES}")
+            if p.name == "scenario":
+                try:
+                    load_scenario(p.value)
+                except ConfigError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    # --- publishing ------------------------------------------------------------------------
+
+    def _publish_frame(self, frame: Frame, *, road: bool = False) -> None:
+        stamp = frame.stamp_ns
+        self._sent_at = time.monotonic()  # the command latency counts from the frame's start
+        msgs = ros_io.frame_messages(frame)
+        for key in FRAME_TOPICS:  # first, so that the planner starts on them at once
+            self.pubs[key].publish(getattr(msgs, key))
+        self.pubs["clock"].publish(Clock(clock=ros_io.to_time(stamp)))
+        self.pubs["pose"].publish(ros_io.pose_stamped(frame))
+        every = self.get_parameter("markers_every").value
+        step = self.sim.env.world.steps
+        if road or (every and step % every == 0):
+            self.pubs["markers"].publish(ros_io.world_markers(self.sim.env.world, stamp,
+                                                              road=road or step == 0))
+
+    def _status(self, message: str, values: dict, *, warn: bool = True) -> None:
+        level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
+        self.pubs["bridge_status"].publish(ros_io.diagnostic_array(
+            "sim_bridge", values, self.sim.frame.stamp_ns, message=message, level=level))
+
+    # --- stepping --------------------------------------------------------------------------
+
+    def _advance(self, axes: list[float] | tuple[float, ...], latency_s: float = -1.0) -> None:
+        command, reason = sanitize_command(axes)
+        if reason:
+            self.get_logger().warning(reason)
+            self._status(reason, {"event": "bad_command"})
+        report = self.sim.step(command)
+        stamp = report.frame.stamp_ns
+        # Frame published -> its command received, in lockstep; -1 in realtime (no answer).
+        step = {**report.step, "cmd_latency_ms": latency_s * 1e3 if latency_s >= 0 else -1.0}
+        self._publish_frame(report.frame)
+        self.pubs["episode_step"].publish(ros_io.diagnostic_array("episode_step", step, stamp))
+        if report.crash:
+            self.pubs["crash"].publish(ros_io.diagnostic_array("crash", report.crash, stamp))
+        if report.outcome is None:
+            return
+        self.pubs["episode_outcome"].publish(ros_io.diagnostic_array(
+            "episode_outcome", report.outcome, stamp, message=report.outcome["outcome"]))
+        self.get_logger().info(f"episode {report.outcome['episode']}: {report.outcome}")
+        limit = self.get_parameter("episode_limit").value
+        if limit and self.sim.episodes >= limit:
+            self._status(f"finished {self.sim.episodes} episodes", {"event": "finished"},
+                         warn=False)
+            self.finished = True
+            self.timer.cancel()
+            return
+        self._publish_frame(self.sim.reset(), road=True)
+
+    def _matched(self) -> bool:
+        # First messages are lost before discovery matches, so lockstep waits for both ends.
+        return (self.count_publishers(self.topics.cmd.name) > 0
+                and all(self.pubs[k].get_subscription_count() > 0 for k in FRAME_TOPICS))
+
+    def _on_timer(self) -> None:
+        if self.finished:
+            return
+        if self.mode == "realtime":
+            fresh = (self._latest is not None
+                     and time.monotonic() - self._latest[1] <= self.get_parameter(
+                         "cmd_timeout").value)
+            if self._latest is not None and not fresh:
+                self.get_logger().warning("stale command: applying the safe stop",
+                                          throttle_duration_sec=2.0)
+            self._advance(self._latest[0].axes if fresh else SAFE_COMMAND.tolist())
+            return
+        if not self.started:
+            if self._matched():
+                self.started = True
+                self.get_logger().info(f"matched; lockstep starts on {self.sim.scenario_name}")
+                self._publish_frame(self.sim.frame, road=True)
+            return
+        if time.monotonic() - self._sent_at > self.get_parameter("cmd_timeout").value:
+            self.timeouts += 1
+            stamp = self.sim.frame.stamp_ns
+            text = f"timeout waiting for command for stamp {stamp} ns; repeating the frame"
+            self.get_logger().warning(text)
+            self._status(text, {"event": "timeout", "stamp_ns": stamp,
+                                "timeouts": self.timeouts})
+            self._publish_frame(self.sim.frame)
+
+    def _on_cmd(self, msg: Joy) -> None:
+        if self.finished:
+            return
+        if self.mode == "realtime":
+            self._latest = (msg, time.monotonic())
+        elif self.started and ros_io.from_time(msg.header.stamp) == self.sim.frame.stamp_ns \
+                and not self.sim.done:
+            self._advance(msg.axes, time.monotonic() - self._sent_at)
+
+    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        self._publish_frame(self.sim.reset(), road=True)
+        response.success, response.message = True, f"episode reset at {self.sim.frame.stamp_ns} ns"
+        return response
+
+
+def _msg_type(name: str) -> type:
+    package, _, cls = name.split("/")
+    module = __import__(f"{package}.msg", fromlist=[cls])
+    return getattr(module, cls)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the bridge until shutdown or ``episode_limit`` episodes."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = SimBridge()
+        while rclpy.ok() and not node.finished:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        if node.finished:  # the last outcome must reach its subscribers before we exit
+            for key in ("episode_outcome", "crash", "bridge_status"):
+                node.pubs[key].wait_for_all_acked(Duration(seconds=2.0))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (InvalidParameterValueException, ConfigError, OSError, ValueError) as exc:
+        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)  # a bad parameter
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        raise SystemExit(code)
+
+
+if __name__ == "__main__":
+    main()

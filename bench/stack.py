@@ -1,0 +1,150 @@
+"""Benchmark the ROS stack in lockstep against the in-process env, in the same run; prints JSON.
+
+Runs the bridge and the planner as separate processes on an isolated domain for a number of
+episodes and measures the stack's steps/s (from the step reports' arrival times) and the
+bridge's frame-published -> command-received latency (p50, p99). Then the same policy drives
+the same scenario and seed in-process (env.step + build_observation + actor) for as many
+steps. ROS overhead per step = 1 / stack rate - 1 / in-process rate.
+
+With ``--realtime-seconds N`` it also runs the stack in realtime mode for N seconds and reports
+whether it held 10 Hz: the step reports' mean rate and the intervals longer than 1.5 periods.
+
+    python bench/stack.py [--scenario straight] [--episodes 3] [--policy DIR]
+                          [--realtime-seconds 180]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from arl_planner import ros_io
+from arl_planner.observation import default_layout
+from arl_planner.stack import Processes, StackOptions, isolated_domain_id, node_commands, ros_env
+from arl_planner.td3 import TD3, TD3Config, load_actor_only
+from arl_planner.topics import default_topics
+from arl_sim_bridge.env import ArlDrivingEnv
+
+
+def _tiny_policy(directory: Path) -> Path:
+    TD3(59, 2, 1.0, TD3Config(hidden=(400, 300))).save(directory, metadata={
+        "observation_layout_hash": default_layout().layout_hash, "train_avg_reward": 0.0,
+        "steps_trained": 0})
+    return directory
+
+
+def stack_run(scenario: str, episodes: int, seed: int, policy: Path, timeout: float, *,
+              realtime_s: float = 0.0) -> dict:
+    """Run bridge + planner for ``episodes`` (or ``realtime_s`` s in realtime mode); return
+    rates and latencies."""
+    domain = isolated_domain_id()
+    env = ros_env(domain)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    options = StackOptions(scenario=scenario, policy=str(policy),
+                           episodes=0 if realtime_s else episodes, seed=seed, domain_id=domain,
+                           with_adapter=False, mode="realtime" if realtime_s else "lockstep")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("arl_bench", context=context)
+    topics = default_topics()
+    arrivals: list[float] = []
+    latencies: list[float] = []
+    outcomes: list[dict] = []
+
+    def on_step(msg: DiagnosticArray) -> None:
+        arrivals.append(time.perf_counter())
+        latencies.append(float(ros_io.diagnostic_values(msg)["cmd_latency_ms"]))
+
+    for key, callback in (("episode_step", on_step),
+                          ("episode_outcome", lambda m: outcomes.append(
+                              ros_io.diagnostic_values(m)))):
+        spec = topics.topics[key]
+        node.create_subscription(DiagnosticArray, spec.name, callback,
+                                 ros_io.qos_profile(spec.qos))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    procs = Processes(node_commands(options), env)
+    try:
+        deadline = time.monotonic() + (timeout if not realtime_s else 30.0)
+        if realtime_s:  # measure from the first step on, for realtime_s seconds
+            while not arrivals and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.1)
+            deadline = time.monotonic() + realtime_s
+        while (realtime_s or len(outcomes) < episodes) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        procs.stop()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    if realtime_s:
+        gaps = np.diff(arrivals)
+        return {"seconds": realtime_s, "steps": len(arrivals),
+                "steps_per_s": round((len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), 3),
+                "max_interval_ms": round(float(gaps.max()) * 1e3, 1),
+                "missed_deadlines": int((gaps > 0.15).sum())}
+    if len(outcomes) < episodes:
+        raise RuntimeError(f"stack finished {len(outcomes)} of {episodes} episodes in {timeout} s")
+    # Rate from the first to the last step report; the first interval includes no start-up.
+    steps = len(arrivals)
+    rate = (steps - 1) / (arrivals[-1] - arrivals[0])
+    lat = np.array([x for x in latencies if x >= 0])
+    return {"steps": steps, "steps_per_s": round(rate, 1),
+            "latency_ms_p50": round(float(np.percentile(lat, 50)), 3),
+            "latency_ms_p99": round(float(np.percentile(lat, 99)), 3),
+            "outcomes": [o["outcome"] for o in outcomes]}
+
+
+def inprocess_run(scenario: str, steps: int, seed: int, policy: Path) -> dict:
+    """The same policy driving the env directly for ``steps`` steps."""
+    actor, _ = load_actor_only(policy, expected_layout_hash=default_layout().layout_hash)
+    env = ArlDrivingEnv(scenario)
+    obs, _ = env.reset(seed=seed)
+    start = time.perf_counter()
+    for _ in range(steps):
+        obs, _, terminated, truncated, _ = env.step(actor.act(obs))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    elapsed = time.perf_counter() - start
+    return {"steps": steps, "steps_per_s": round(steps / elapsed, 1)}
+
+
+def main() -> None:
+    """Parse arguments, run both measurements and print one JSON object."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="straight")
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--policy", type=Path, help="checkpoint (default: untrained 400-300)")
+    parser.add_argument("--timeout", type=float, default=300.0)
+    parser.add_argument("--realtime-seconds", type=float, default=0.0,
+                        help="also run realtime mode this long (0: skip)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        policy = args.policy or _tiny_policy(Path(tmp) / "policy")
+        stack = stack_run(args.scenario, args.episodes, args.seed, policy, args.timeout)
+        inproc = inprocess_run(args.scenario, stack["steps"], args.seed, policy)
+        realtime = stack_run(args.scenario, 0, args.seed, policy, args.timeout,
+                             realtime_s=args.realtime_seconds) if args.realtime_seconds else None
+    overhead = 1e3 / stack["steps_per_s"] - 1e3 / inproc["steps_per_s"]
+    print(json.dumps({"scenario": args.scenario, "episodes": args.episodes,
+                      "cpu": platform.processor() or platform.machine(),
+                      "cpus": os.cpu_count(), "stack_lockstep": stack,
+                      "in_process": inproc, "ros_overhead_ms_per_step": round(overhead, 3),
+                      "realtime_10hz": realtime}))
+
+
+if __name__ == "__main__":
+    main()

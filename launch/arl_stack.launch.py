@@ -1,0 +1,36 @@
+"""Start the ARL stack on a full ROS 2 install: ``ros2 launch arl_planner arl_stack.launch.py``.
+
+Pip installs have no ``ros2 launch``; ``arl stack`` starts the same nodes with the same
+parameter files.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from launch import LaunchDescription
+
+
+def generate_launch_description() -> LaunchDescription:
+    """The bridge, planner and adapter nodes with msg_configs/params/*.yaml."""
+    params = os.path.join(get_package_share_directory("arl_planner"), "msg_configs", "params")
+    scenario = LaunchConfiguration("scenario")
+    policy = LaunchConfiguration("policy")
+    mode = LaunchConfiguration("mode")
+    return LaunchDescription([
+        DeclareLaunchArgument("scenario", default_value="s1", description="scenario name or path"),
+        DeclareLaunchArgument("policy", default_value="default", description="checkpoint dir"),
+        DeclareLaunchArgument("mode", default_value="lockstep", description="lockstep|realtime"),
+        Node(package="arl_planner", executable="sim_bridge_node", name="sim_bridge",
+             parameters=[os.path.join(params, "sim_bridge.yaml"),
+                         {"scenario": scenario, "mode": mode}], output="screen"),
+        Node(package="arl_planner", executable="planner_node", name="arl_planner",
+             parameters=[os.path.join(params, "arl_planner.yaml"), {"policy": policy}],
+             output="screen"),
+        Node(package="arl_planner", executable="adapter_node", name="arl_adapter",
+             parameters=[os.path.join(params, "arl_adapter.yaml"), {"policy": policy}],
+             output="screen"),
+    ])

@@ -1,0 +1,11 @@
+# Parameters of the arl_planner node (arl_planner/planner_node.py).
+arl_planner:
+  ros__parameters:
+    use_sim_time: true
+    policy: default           # checkpoint directory, or default (arl_planner/default_policy)
+    retrain.updates: 10       # TD3 updates per ~/retrain session (the adapter sets it per rule)
+    retrain.min_transitions: 0  # transitions needed before a session (at least one batch)
+    buffer_capacity: 100000
+    watchdog_timeout: 0.5     # [s] without a complete frame -> safe command
+    save_after_retrain: false
+    save_dir: runs/planner

@@ -1,0 +1,10 @@
+# Parameters of the sim_bridge node (arl_sim_bridge/bridge_node.py declares and documents them).
+sim_bridge:
+  ros__parameters:
+    scenario: s1          # a name in msg_configs/scenarios or a YAML path
+    seed: 0               # seed of the first episode; later episodes continue its generator
+    mode: lockstep        # lockstep | realtime
+    rate: 10.0            # realtime step rate [Hz]
+    cmd_timeout: 1.0      # lockstep: repeat the frame after this wait; realtime: stale command [s]
+    episode_limit: 0      # stop after this many episodes (0: never)
+    markers_every: 10     # /arl/viz/markers every N steps (0: episode start only)

@@ -1,0 +1,41 @@
+"""The bridge's episode loop: sanitising, sim clock across episodes, parity with the env."""
+
+import numpy as np
+
+from arl_sim_bridge.env import ArlDrivingEnv
+from arl_sim_bridge.stepper import SAFE_COMMAND, Stepper, sanitize_command
+
+
+def test_sanitize_clamps_or_rejects_with_a_reason() -> None:
+    cmd, reason = sanitize_command([0.1, 0.2])
+    assert reason is None and cmd.tolist() == [0.1, 0.2]
+    cmd, reason = sanitize_command([2.0, -3.0])
+    assert cmd.tolist() == [1.0, -1.0] and "clamped" in reason
+    for bad in ([float("nan"), 0.0], [0.1], [0.1, 0.2, 0.3], []):
+        cmd, reason = sanitize_command(bad)
+        np.testing.assert_array_equal(cmd, SAFE_COMMAND)
+        assert "safe stop" in reason and "expected" in reason
+
+
+def test_stepper_reproduces_the_env_and_its_clock_never_repeats() -> None:
+    stepper = Stepper("straight", 4)
+    env = ArlDrivingEnv("straight")
+    env.reset(seed=4)
+    stamps = [stepper.frame.stamp_ns]
+    outcomes = []
+    for _ in range(2):
+        while True:
+            report = stepper.step(np.array([0.3, 1.0]))
+            _, reward, *_ = env.step([0.3, 1.0])
+            assert report.step["reward"] == reward
+            np.testing.assert_array_equal(report.frame.lidar.ranges, env.last_frame().lidar.ranges)
+            stamps.append(report.frame.stamp_ns)
+            assert report.step["previous_stamp_ns"] == stamps[-2]
+            if report.outcome:
+                outcomes.append(report.outcome)
+                assert (report.crash is not None) == (report.outcome["outcome"] != "success")
+                break
+        env.reset()
+        stamps.append(stepper.reset().stamp_ns)
+    assert stamps == sorted(set(stamps))
+    assert [o["episode"] for o in outcomes] == [0, 1] and stepper.episodes == 2

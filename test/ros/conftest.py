@@ -1,0 +1,157 @@
+"""Fixtures of the ROS integration tests: an isolated domain, a probe node in this process and
+real nodes in child processes that are always stopped at teardown."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import zlib
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from arl_planner.observation import default_layout
+from arl_planner.td3 import TD3, TD3Config
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _domain_for(module: str) -> int:
+    # 10..99 from the pid and the module name: modules and parallel runs get their own domain.
+    return 10 + (os.getpid() + zlib.crc32(module.encode())) % 90
+
+
+class Probe:
+    """A node in the test process that subscribes, publishes and waits on conditions."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("arl_test_probe", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def collect(self, key: str, msg_type: type) -> list:
+        """Subscribe to topic ``key`` of topics.yaml; received messages append to the list."""
+        from arl_planner.ros_io import qos_profile
+        from arl_planner.topics import default_topics
+
+        spec = default_topics().topics[key]
+        received: list = []
+        self.node.create_subscription(msg_type, spec.name, received.append,
+                                      qos_profile(spec.qos))
+        return received
+
+    def publisher(self, key: str, msg_type: type) -> Any:
+        """A publisher on topic ``key`` with its topics.yaml QoS."""
+        from arl_planner.ros_io import qos_profile
+        from arl_planner.topics import default_topics
+
+        spec = default_topics().topics[key]
+        return self.node.create_publisher(msg_type, spec.name, qos_profile(spec.qos))
+
+    def wait_for(self, condition: Callable[[], bool], what: str, timeout: float = 30.0) -> None:
+        """Spin until ``condition()`` holds; fail naming ``what`` after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        """Destroy the node and shut the context down."""
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture(scope="module")
+def ros_domain(request: pytest.FixtureRequest) -> Iterator[int]:
+    """This module's ROS domain, exported for child processes; restored afterwards."""
+    domain = _domain_for(request.module.__name__)
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    yield domain
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
+@pytest.fixture
+def probe(ros_domain: int) -> Iterator[Probe]:
+    """A fresh probe node per test (no subscriptions left over from the previous test)."""
+    p = Probe(ros_domain)
+    yield p
+    p.close()
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny untrained TD3 checkpoint with the current layout hash."""
+    path = tmp_path_factory.mktemp("policy") / "tiny"
+    torch.manual_seed(0)  # the same untrained driver in every run
+    TD3(59, 2, 1.0, TD3Config(hidden=(16, 16), batch_size=32)).save(path, metadata={
+        "observation_layout_hash": default_layout().layout_hash, "train_avg_reward": 10.0,
+        "steps_trained": 0})
+    return path
+
+
+class Children:
+    """Nodes started as ``python -m <module> --ros-args ...``; logs go to files."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, module: str, **params: Any) -> subprocess.Popen:
+        """Start a node with ``-p key:=value`` for each parameter (``retrain__updates`` ->
+        ``retrain.updates``)."""
+        argv = [sys.executable, "-m", module, "--ros-args"]
+        for key, value in params.items():
+            text = str(value).lower() if isinstance(value, bool) else str(value)
+            argv += ["-p", f"{key.replace('__', '.')}:={text}"]
+        log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed with the process
+        proc = subprocess.Popen(argv, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        self.procs[name] = proc
+        return proc
+
+    def log(self, name: str) -> str:
+        """What node ``name`` has printed so far."""
+        return (self.log_dir / f"{name}.log").read_text()
+
+    def stop(self) -> None:
+        """SIGINT, then kill whatever has not exited within 5 s."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in self.procs.values():
+            try:
+                proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@pytest.fixture
+def children(tmp_path: Path, ros_domain: int) -> Iterator[Children]:
+    """Start nodes in child processes; all are stopped at teardown, pass or fail."""
+    kids = Children(tmp_path)
+    try:
+        yield kids
+    finally:
+        kids.stop()

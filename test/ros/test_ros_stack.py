@@ -1,0 +1,286 @@
+"""The nodes over real DDS, each in its own process, on this module's isolated domain."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from sensor_msgs.msg import Joy, LaserScan
+from std_msgs.msg import Float32MultiArray
+
+from arl_planner import ros_io
+from arl_planner.observation import build_observation
+from arl_planner.topics import FRAME_TOPICS
+from arl_sim_bridge.env import ArlDrivingEnv
+
+pytestmark = pytest.mark.ros
+
+BRIDGE, PLANNER, ADAPTER = ("arl_sim_bridge.bridge_node", "arl_planner.planner_node",
+                            "arl_planner.adapter_node")
+
+
+def _values(msgs: list) -> list[dict[str, str]]:
+    return [ros_io.diagnostic_values(m) for m in msgs]
+
+
+def test_full_stack_runs_lockstep_episodes_and_the_adapter_retrains(probe, children,
+                                                                    checkpoint) -> None:
+    outcomes = probe.collect("episode_outcome", DiagnosticArray)
+    decisions = probe.collect("adapter_decisions", DiagnosticArray)
+    steps = probe.collect("episode_step", DiagnosticArray)
+    markers = probe.collect("markers", __import__("visualization_msgs.msg").msg.MarkerArray)
+    children.start("planner", PLANNER, policy=checkpoint)
+    # A threshold no untrained policy reaches: the first episode is a failure on purpose.
+    children.start("adapter", ADAPTER, policy=checkpoint, train_avg_reward=1000.0)
+    bridge = children.start("bridge", BRIDGE, scenario="straight", episode_limit=2, seed=1)
+    probe.wait_for(lambda: len(outcomes) >= 2, "two episode outcomes", 60)
+    results = _values(outcomes)
+    assert [r["episode"] for r in results] == ["0", "1"]
+    assert all(r["outcome"] in ("success", "crash_vehicle", "crash_object", "out_of_road",
+                                "timeout") for r in results)
+    last_step = [v for v in _values(steps) if v["episode"] == "0"][-1]
+    assert last_step["step"] == results[0]["steps"] and last_step["terminated"] == "True"
+    # The failure fires the significant-drop rule; the planner answers the retrain call.
+    probe.wait_for(lambda: any("retrain_message" in d for d in _values(decisions)),
+                   "the adapter's retrain call and the planner's answer", 30)
+    first = _values(decisions)[0]
+    assert first["message"] == "retrain" and "significant_drop" in first["requests"], first
+    answered = next(d for d in _values(decisions) if "retrain_message" in d)
+    assert answered["retrain_success"] == "True" or "too few" in answered["retrain_message"]
+    assert bridge.wait(10) == 0, children.log("bridge")
+    assert any(m.ns == "lanes" for arr in markers for m in arr.markers)
+
+
+def test_planner_observation_over_dds_equals_the_env_observation(probe, children,
+                                                                 checkpoint) -> None:
+    observations = probe.collect("planner_observation", Float32MultiArray)
+    applied = probe.collect("cmd_applied", Joy)
+    outcomes = probe.collect("episode_outcome", DiagnosticArray)
+    # The bridge first: it waits for the planner, and meanwhile this probe's subscription to
+    # cmd_applied (volatile) matches, so that no applied command is missed.
+    children.start("bridge", BRIDGE, scenario="straight", episode_limit=1, seed=7)
+    probe.wait_for(lambda: probe.node.count_publishers("/arl/ego/cmd_applied"),
+                   "the bridge's publishers", 30)
+    children.start("planner", PLANNER, policy=checkpoint, publish_observation=True)
+    probe.wait_for(lambda: outcomes, "the episode outcome", 60)
+    steps = int(ros_io.diagnostic_values(outcomes[0])["steps"])
+    probe.wait_for(lambda: len(observations) >= steps + 1, "every observation", 10)
+    by_stamp = {int(m.layout.dim[0].label.split("=")[1]): np.array(m.data, dtype=np.float32)
+                for m in observations}
+    commands = {ros_io.from_time(m.header.stamp): np.array(m.axes, dtype=np.float32)
+                for m in applied}
+    env = ArlDrivingEnv("straight")
+    obs, _ = env.reset(seed=7)
+    stamps = sorted(by_stamp)
+    assert len(stamps) == steps + 1
+    for k, stamp in enumerate(stamps):
+        if k:
+            obs, *_ = env.step(commands[stamp])
+        frame = env.last_frame()
+        assert frame.stamp_ns == stamp
+        # Exact, bit for bit: the planner's observation over DDS is the env's own.
+        np.testing.assert_array_equal(by_stamp[stamp], obs)
+        np.testing.assert_array_equal(by_stamp[stamp], build_observation(frame))
+
+
+def _retrain_cli(domain: int) -> str:
+    result = subprocess.run([sys.executable, "-m", "arl_planner.cli", "retrain", "--domain-id",
+                             str(domain), "--timeout", "20"], capture_output=True, text=True,
+                            timeout=60)
+    return result.stdout
+
+
+def test_retrain_from_another_process_bumps_the_policy_version(probe, children, checkpoint,
+                                                                ros_domain) -> None:
+    status = probe.collect("planner_status", DiagnosticArray)
+    children.start("planner", PLANNER, policy=checkpoint)
+    assert '"success": false' in (out := _retrain_cli(ros_domain)) and "too few" in out, out
+    children.start("bridge", BRIDGE, scenario="straight")
+    probe.wait_for(lambda: status and int(ros_io.diagnostic_values(status[-1])["buffer_size"])
+                   >= 32, "32 transitions in the planner's buffer", 60)
+    assert '"success": true' in (out := _retrain_cli(ros_domain)), out
+    probe.wait_for(lambda: int(ros_io.diagnostic_values(status[-1])["policy_version"]) >= 1,
+                   "policy version 1", 30)
+    last = ros_io.diagnostic_values(status[-1])
+    assert int(last["updates_done"]) == 10
+    # A long session, set through the standard parameter service; a second call is refused.
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+
+    def call(client, request):
+        assert client.wait_for_service(timeout_sec=10)
+        future = client.call_async(request)
+        probe.wait_for(future.done, f"an answer from {client.srv_name}", 20)
+        return future.result()
+
+    setter = probe.node.create_client(SetParameters, "/arl_planner/set_parameters")
+    param = Parameter("retrain.updates", Parameter.Type.INTEGER, 1_000_000).to_parameter_msg()
+    assert call(setter, SetParameters.Request(parameters=[param])).results[0].successful
+    bad = Parameter("retrain.updates", Parameter.Type.INTEGER, 0).to_parameter_msg()
+    assert not call(setter, SetParameters.Request(parameters=[bad])).results[0].successful
+    retrain = probe.node.create_client(Trigger, "/arl_planner/retrain")
+    assert call(retrain, Trigger.Request()).success
+    second = call(retrain, Trigger.Request())
+    assert not second.success and "session is running" in second.message, second.message
+
+
+def test_arl_stack_runs_episodes_and_stops_cleanly(checkpoint, ros_domain, tmp_path) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "arl_planner.cli", "stack", "--scenario", "straight", "--policy",
+         str(checkpoint), "--episodes", "2", "--domain-id", str(ros_domain), "--log-dir",
+         str(tmp_path)], capture_output=True, text=True, timeout=90)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["episodes"] == 2 and sum(summary["outcomes"].values()) == 2
+    assert set(summary["exit_codes"].values()) == {0}, summary
+    assert result.stdout.count("episode ") == 2
+
+
+def _frame_messages(stamp_ns: int) -> ros_io.FrameMessages:
+    env = ArlDrivingEnv("straight")
+    env.reset(seed=0)
+    frame = env.last_frame()
+    from dataclasses import replace
+
+    return ros_io.frame_messages(replace(frame, stamp_ns=stamp_ns))
+
+
+def test_garbage_inputs_give_safe_commands_and_the_planner_survives(probe, children,
+                                                                    checkpoint) -> None:
+    types = {"odom": Odometry, "lidar": LaserScan, "side": LaserScan, "centerline": PathMsg,
+             "checkpoints": PathMsg, "cmd_applied": Joy}
+    pubs = {k: probe.publisher(k, types[k]) for k in FRAME_TOPICS}
+    cmds = probe.collect("cmd", Joy)
+    status = probe.collect("planner_status", DiagnosticArray)
+    planner = children.start("planner", PLANNER, policy=checkpoint, watchdog_timeout=0.3)
+    probe.wait_for(lambda: all(p.get_subscription_count() for p in pubs.values())
+                   and probe.node.count_publishers("/arl/cmd"), "the planner to match", 30)
+
+    def answered(stamp: int) -> bool:
+        return any(ros_io.from_time(c.header.stamp) == stamp for c in cmds)
+
+    def send(stamp: int, change=None, skip: str | None = None, attempts: int = 1) -> np.ndarray:
+        msgs = _frame_messages(stamp)
+        if change:
+            change(msgs)
+        for attempt in range(attempts):
+            for key in FRAME_TOPICS:
+                if key != skip:
+                    pubs[key].publish(getattr(msgs, key))
+            try:
+                probe.wait_for(lambda: answered(stamp), f"a command for stamp {stamp}",
+                               10 / attempts)
+                break
+            except AssertionError:
+                if attempt == attempts - 1:
+                    raise
+        return next(np.array(c.axes) for c in cmds if ros_io.from_time(c.header.stamp) == stamp)
+
+    # A repeated frame is answered again, so the first one is resent until the planner's
+    # command publisher has matched this probe too.
+    assert np.all(np.abs(send(1_000_000_000, attempts=10)) <= 1.0)
+    safe = [0.0, -1.0]
+
+    def nan_ranges(m):
+        m.lidar.ranges = [float("nan")] * len(m.lidar.ranges)
+
+    def short_scan(m):
+        m.lidar.ranges = [10.0] * 7
+
+    np.testing.assert_array_equal(send(2_000_000_000, nan_ranges), safe)
+    np.testing.assert_array_equal(send(3_000_000_000, short_scan), safe)
+    np.testing.assert_array_equal(send(4_000_000_000, skip="centerline"), safe)  # watchdog
+    probe.wait_for(lambda: status and int(ros_io.diagnostic_values(status[-1])["safe_commands"])
+                   >= 3, "the status to count the safe commands", 10)
+    assert planner.poll() is None, children.log("planner")
+    log = children.log("planner")
+    assert "non-finite" in log and "shape" in log and "missing ['centerline']" in log, log
+
+
+def test_killing_the_planner_in_lockstep_gives_a_timeout_report(probe, children,
+                                                                checkpoint) -> None:
+    steps = probe.collect("episode_step", DiagnosticArray)
+    bridge_status = probe.collect("bridge_status", DiagnosticArray)
+    planner = children.start("planner", PLANNER, policy=checkpoint)
+    children.start("bridge", BRIDGE, scenario="straight", cmd_timeout=0.3)
+    probe.wait_for(lambda: len(steps) >= 5, "five lockstep steps", 60)
+    planner.kill()
+    planner.wait(5)
+    probe.wait_for(lambda: any(ros_io.diagnostic_values(m).get("event") == "timeout"
+                               for m in bridge_status), "a timeout report", 10)
+    report = next(ros_io.diagnostic_values(m) for m in bridge_status
+                  if ros_io.diagnostic_values(m).get("event") == "timeout")
+    assert "timeout waiting for command" in report["message"]
+    assert "timeout waiting for command" in children.log("bridge")
+
+
+def test_killing_the_planner_in_realtime_gives_a_safe_stop(probe, children, checkpoint) -> None:
+    applied = probe.collect("cmd_applied", Joy)
+    planner = children.start("planner", PLANNER, policy=checkpoint)
+    children.start("bridge", BRIDGE, scenario="straight", mode="realtime", rate=20.0,
+                   cmd_timeout=0.3)
+    probe.wait_for(lambda: len(applied) >= 5 and any(list(m.axes) != [0.0, -1.0]
+                                                     for m in applied),
+                   "the planner's commands being applied", 60)
+    planner.kill()
+    planner.wait(5)
+    seen = len(applied)
+    probe.wait_for(lambda: len(applied) > seen + 5 and list(applied[-1].axes) == [0.0, -1.0],
+                   "the safe stop applied in realtime", 10)
+
+
+def test_bridge_refuses_a_bad_parameter_at_start(children) -> None:
+    bridge = children.start("bridge", BRIDGE, mode="sideways")
+    assert bridge.wait(30) == 2
+    assert "mode 'sideways', expected one of ('lockstep', 'realtime')" in children.log("bridge")
+
+
+def test_planner_refuses_a_policy_of_another_layout(probe, children, tmp_path) -> None:
+    from arl_planner.td3 import TD3, TD3Config
+
+    bad = TD3(59, 2, 1.0, TD3Config(hidden=(4,), batch_size=8)).save(tmp_path / "bad", metadata={
+        "observation_layout_hash": "not-this-layout", "train_avg_reward": 0.0,
+        "steps_trained": 0})
+    status = probe.collect("planner_status", DiagnosticArray)
+    children.start("planner", PLANNER, policy=bad)
+    probe.wait_for(lambda: status, "the planner's status", 30)
+    values = ros_io.diagnostic_values(status[-1])
+    assert values["training_state"] == "refused"
+    assert "not-this-layout" in values["last_reason"] and "layout" in values["last_reason"]
+
+
+def test_colcon_built_planner_node_starts_and_stops_on_sigint(probe, children, checkpoint,
+                                                              tmp_path) -> None:
+    import os
+    import shutil
+    import signal
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    colcon = shutil.which("colcon")
+    if colcon is None:
+        pytest.skip("colcon is not installed")
+    subprocess.run([colcon, "--log-base", str(tmp_path / "log"), "build", "--base-paths",
+                    str(repo), "--build-base", str(tmp_path / "build"), "--install-base",
+                    str(tmp_path / "install")], check=True, capture_output=True, timeout=120)
+    prefix = tmp_path / "install" / "arl_planner"
+    exe = prefix / "lib" / "arl_planner" / "planner_node"
+    assert os.access(exe, os.X_OK)
+    site = next(prefix.glob("lib/python*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=str(site),
+               AMENT_PREFIX_PATH=f"{prefix}:{os.environ.get('AMENT_PREFIX_PATH', '')}")
+    status = probe.collect("planner_status", DiagnosticArray)
+    with open(tmp_path / "colcon_planner.log", "w") as log:
+        proc = subprocess.Popen([str(exe), "--ros-args", "-p", f"policy:={checkpoint}"],
+                                env=env, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT)
+    children.procs["colcon_planner"] = proc  # stopped at teardown whatever happens
+    probe.wait_for(lambda: status, "the colcon-built planner's status", 30)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(10) == 0
