@@ -15,8 +15,11 @@ $(STAMP): requirements.txt requirements-dev.txt constraints.txt setup.py
 
 venv: $(STAMP)
 
+# The whole stack over DDS on S1 with the default policy (episode outcomes and a summary),
+# then one episode rendered to out/demo.gif.
 demo: venv
-	$(VENV)/bin/arl demo --scenario s1 --gif out/demo.gif
+	$(VENV)/bin/arl stack --scenario s1 --episodes 3 --policy default
+	$(VENV)/bin/arl demo --scenario s1 --policy default --gif out/demo.gif
 
 lint: venv
 	$(VENV)/bin/ruff check .

@@ -14,17 +14,28 @@ def _demo(args: argparse.Namespace) -> int:
     import imageio.v2 as imageio
 
     from arl_planner.baseline import PurePursuitDriver
+    from arl_planner.observation import default_layout
+    from arl_planner.policy import resolve_policy
+    from arl_planner.td3 import load_actor_only
     from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
 
     env = ArlDrivingEnv(args.scenario, render_mode="rgb_array",
                         map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + 200))
-    driver = PurePursuitDriver()
-    _, info = env.reset(seed=args.seed)
+    if args.policy == "baseline":
+        driver, name = PurePursuitDriver(), "pure-pursuit baseline"
+
+        def act(obs):
+            return driver.act(env.last_frame())
+    else:
+        policy = resolve_policy(args.policy)
+        actor, _ = load_actor_only(policy, expected_layout_hash=default_layout().layout_hash)
+        act, name = actor.act, f"TD3 policy {policy}"
+    obs, info = env.reset(seed=args.seed)
     frames = [env.render()]
     start = time.perf_counter()
     done = False
     while not done:
-        _, _, terminated, truncated, info = env.step(driver.act(env.last_frame()))
+        obs, _, terminated, truncated, info = env.step(act(obs))
         done = terminated or truncated
         frames.append(env.render())
         if len(frames) % 50 == 0:
@@ -33,7 +44,7 @@ def _demo(args: argparse.Namespace) -> int:
     args.gif.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(args.gif, frames[::2], duration=0.2, loop=0)
     summary = {"scenario": args.scenario, "map_seed": info["map_seed"],
-               "driver": "pure-pursuit baseline", "outcome": info["outcome"],
+               "driver": name, "outcome": info["outcome"],
                "steps": info["step"], "reward": round(info["episode_reward"], 2),
                "route_completion": round(info["route_completion"], 3),
                "wall_s": round(time.perf_counter() - start, 1), "gif": str(args.gif)}
@@ -121,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", default="s1", help="scenario name or YAML path")
     demo.add_argument("--seed", type=int, default=0, help="episode seed")
     demo.add_argument("--gif", type=Path, default=Path("out/demo.gif"), help="output GIF")
+    demo.add_argument("--policy", default="default",
+                      help="checkpoint directory, 'default' (shipped) or 'baseline' (pure pursuit)")
     demo.set_defaults(func=_demo)
 
     train = sub.add_parser("train", help="train a model variant (msg_configs/models)")
