@@ -6,15 +6,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import sys
 from collections import deque
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rcl_interfaces.srv import SetParameters
-from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -22,7 +18,7 @@ from std_srvs.srv import Trigger
 
 from arl_planner import ros_io
 from arl_planner.adaptive import AdaptiveConfig, AdaptiveModule, TrainingRequest
-from arl_planner.config import ConfigError
+from arl_planner.node_main import run_node
 from arl_planner.policy import resolve_policy
 from arl_planner.td3 import POLICY_FILE
 from arl_planner.topics import default_topics
@@ -170,23 +166,7 @@ class Adapter(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the adapter until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = Adapter()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (InvalidParameterValueException, ConfigError, OSError, ValueError) as exc:
-        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)  # a bad parameter
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        raise SystemExit(code)
+    run_node(NODE_NAME, Adapter, args)
 
 
 if __name__ == "__main__":

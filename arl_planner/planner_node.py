@@ -3,11 +3,9 @@ shared observation, publishes ``/arl/cmd``, learns from the stream and serves ``
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
-import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
@@ -19,8 +17,6 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Joy, LaserScan
@@ -28,8 +24,8 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, MultiArrayLayou
 from std_srvs.srv import Trigger
 
 from arl_planner import ros_io
-from arl_planner.config import ConfigError
 from arl_planner.learner import OnlineLearner
+from arl_planner.node_main import run_node
 from arl_planner.observation import ObservationError, build_observation, default_layout
 from arl_planner.policy import resolve_policy
 from arl_planner.stream import FrameAssembler, TransitionCollector
@@ -238,23 +234,7 @@ class Planner(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the planner until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = Planner()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (InvalidParameterValueException, ConfigError, OSError, ValueError) as exc:
-        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)  # a bad parameter
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        raise SystemExit(code)
+    run_node(NODE_NAME, Planner, args)
 
 
 if __name__ == "__main__":

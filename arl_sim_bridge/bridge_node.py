@@ -3,7 +3,6 @@ commands in lockstep or realtime, and reports step rewards, episode outcomes and
 
 from __future__ import annotations
 
-import sys
 import time
 
 import rclpy
@@ -15,8 +14,6 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -26,6 +23,7 @@ from std_srvs.srv import Trigger
 from arl_planner import ros_io
 from arl_planner.config import ConfigError
 from arl_planner.frame import Frame
+from arl_planner.node_main import run_node
 from arl_planner.topics import FRAME_TOPICS, default_topics
 from arl_sim_bridge.scenario import load_scenario
 from arl_sim_bridge.stepper import SAFE_COMMAND, Stepper, sanitize_command
@@ -205,29 +203,17 @@ def _msg_type(name: str) -> type:
     return getattr(module, cls)
 
 
+def _spin_until_done(node: SimBridge) -> None:
+    while rclpy.ok() and not node.finished:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    if node.finished:  # the last outcome must reach its subscribers before we exit
+        for key in ("episode_outcome", "crash", "bridge_status"):
+            node.pubs[key].wait_for_all_acked(Duration(seconds=2.0))
+
+
 def main(args: list[str] | None = None) -> None:
     """Run the bridge until shutdown or ``episode_limit`` episodes."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = SimBridge()
-        while rclpy.ok() and not node.finished:
-            rclpy.spin_once(node, timeout_sec=0.1)
-        if node.finished:  # the last outcome must reach its subscribers before we exit
-            for key in ("episode_outcome", "crash", "bridge_status"):
-                node.pubs[key].wait_for_all_acked(Duration(seconds=2.0))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (InvalidParameterValueException, ConfigError, OSError, ValueError) as exc:
-        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)  # a bad parameter
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        raise SystemExit(code)
+    run_node(NODE_NAME, SimBridge, args, spin=_spin_until_done)
 
 
 if __name__ == "__main__":

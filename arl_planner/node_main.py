@@ -1,0 +1,50 @@
+"""The ``main()`` every node shares: init, spin, clean shutdown, a clear exit on bad parameters."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from arl_planner.config import ConfigError
+
+
+def run_node(name: str, make: Callable[[], Node], args: list[str] | None = None,
+             spin: Callable[[Node], None] = rclpy.spin) -> None:
+    """Create a node with ``make`` and spin it until shutdown.
+
+    Args:
+        name: Node name, for the error message.
+        make: Builds the node (after ``rclpy.init``).
+        args: ROS arguments.
+        spin: How to spin it (default ``rclpy.spin``).
+
+    Raises:
+        SystemExit: With code 2 when a parameter or file is invalid, after logging why.
+    """
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = make()
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError:
+        # When SIGINT shuts the context down mid-take, rclpy can raise a bare RuntimeError
+        # from its executor ("Unable to convert call argument"); only then is it a clean stop.
+        if rclpy.ok():
+            raise
+    except (InvalidParameterValueException, ConfigError, OSError, ValueError) as exc:
+        print(f"{name}: cannot start: {exc}", file=sys.stderr)  # a bad parameter
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        raise SystemExit(code)
