@@ -264,7 +264,8 @@ def test_colcon_built_planner_node_starts_and_stops_on_sigint(probe, children, c
     from pathlib import Path
 
     repo = Path(__file__).resolve().parents[2]
-    colcon = shutil.which("colcon")
+    # The venv's colcon, also when the venv is not activated (make test runs .venv/bin/python).
+    colcon = shutil.which("colcon", path=str(Path(sys.executable).parent)) or shutil.which("colcon")
     if colcon is None:
         pytest.skip("colcon is not installed")
     subprocess.run([colcon, "--log-base", str(tmp_path / "log"), "build", "--base-paths",
