@@ -44,8 +44,10 @@ def test_full_stack_runs_lockstep_episodes_and_the_adapter_retrains(probe, child
     assert [r["episode"] for r in results] == ["0", "1"]
     assert all(r["outcome"] in ("success", "crash_vehicle", "crash_object", "out_of_road",
                                 "timeout") for r in results)
-    last_step = [v for v in _values(steps) if v["episode"] == "0"][-1]
-    assert last_step["step"] == results[0]["steps"] and last_step["terminated"] == "True"
+    # Episode 1: the probe may match the bridge's publishers only during episode 0.
+    last_step = [v for v in _values(steps) if v["episode"] == "1"][-1]
+    assert last_step["step"] == results[1]["steps"]
+    assert last_step["terminated"] == str(results[1]["outcome"] != "timeout")
     # The failure fires the significant-drop rule; the planner answers the retrain call.
     probe.wait_for(lambda: any("retrain_message" in d for d in _values(decisions)),
                    "the adapter's retrain call and the planner's answer", 30)
