@@ -127,20 +127,21 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    # Subscribe before the nodes start, so that discovery is done before the first outcome.
+    node = rclpy.create_node("arl_stack", context=context)
+    spec = default_topics().episode_outcome
+
+    def on_outcome(msg: DiagnosticArray) -> None:
+        values = ros_io.diagnostic_values(msg)
+        outcomes.append(values)
+        echo(f"episode {values.get('episode')}: {values.get('outcome')}  reward "
+             f"{float(values.get('reward', 'nan')):.2f}  steps {values.get('steps')}  "
+             f"route {100 * float(values.get('route_completion', 'nan')):.1f} %")
+
+    node.create_subscription(DiagnosticArray, spec.name, on_outcome,
+                             ros_io.qos_profile(spec.qos))
     procs = Processes(node_commands(options), env, log_dir)
     try:
-        node = rclpy.create_node("arl_stack", context=context)
-        spec = default_topics().episode_outcome
-
-        def on_outcome(msg: DiagnosticArray) -> None:
-            values = ros_io.diagnostic_values(msg)
-            outcomes.append(values)
-            echo(f"episode {values.get('episode')}: {values.get('outcome')}  reward "
-                 f"{float(values.get('reward', 'nan')):.2f}  steps {values.get('steps')}  "
-                 f"route {100 * float(values.get('route_completion', 'nan')):.1f} %")
-
-        node.create_subscription(DiagnosticArray, spec.name, on_outcome,
-                                 ros_io.qos_profile(spec.qos))
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         while not stop_signal and len(outcomes) < options.episodes:

@@ -207,6 +207,10 @@ def _spin_until_done(node: SimBridge) -> None:
     while rclpy.ok() and not node.finished:
         rclpy.spin_once(node, timeout_sec=0.1)
     if node.finished:  # the last outcome must reach its subscribers before we exit
+        deadline = time.monotonic() + 3.0  # a listener still in discovery gets a moment
+        while (node.pubs["episode_outcome"].get_subscription_count() == 0
+               and time.monotonic() < deadline):
+            rclpy.spin_once(node, timeout_sec=0.05)
         for key in ("episode_outcome", "crash", "bridge_status"):
             node.pubs[key].wait_for_all_acked(Duration(seconds=2.0))
 
