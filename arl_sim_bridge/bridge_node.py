@@ -211,7 +211,7 @@ def _spin_until_done(node: SimBridge) -> None:
         while (node.pubs["episode_outcome"].get_subscription_count() == 0
                and time.monotonic() < deadline):
             rclpy.spin_once(node, timeout_sec=0.05)
-        for key in ("episode_outcome", "crash", "bridge_status"):
+        for key in ("episode_step", "episode_outcome", "crash", "bridge_status"):
             node.pubs[key].wait_for_all_acked(Duration(seconds=2.0))
 
 
