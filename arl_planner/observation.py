@@ -61,20 +61,21 @@ def default_layout() -> ObservationLayout:
     data = load_yaml(path)
     try:
         layout, norm = data["layout"], data["normalisation"]
-        if tuple(layout["ego"]) != EGO_FIELDS or tuple(layout["checkpoint"]) != CHECKPOINT_FIELDS:
-            raise ConfigError(f"{path}: layout.ego / layout.checkpoint must list {EGO_FIELDS} "
-                              f"and {CHECKPOINT_FIELDS} in this order")
+        order_ok = (tuple(layout["ego"]) == EGO_FIELDS
+                    and tuple(layout["checkpoint"]) == CHECKPOINT_FIELDS)
         canonical = json.dumps({"layout": layout, "normalisation": norm}, sort_keys=True)
-        return ObservationLayout(
+        result = ObservationLayout(
             checkpoints=int(layout["checkpoints"]), lidar_beams=int(layout["lidar_beams"]),
             layout_hash=hashlib.sha256(canonical.encode()).hexdigest()[:16],
             **{k: float(norm[k]) for k in ("border_distance", "max_speed_kmh", "yaw_rate",
                                             "lateral_width", "navi_distance", "bend_radius",
                                             "curve_angle_deg", "lidar_range")})
     except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, ConfigError):
-            raise
         raise ConfigError(f"{path}: malformed observation layout: {exc!r}") from exc
+    if not order_ok:
+        raise ConfigError(f"{path}: layout.ego / layout.checkpoint must list {EGO_FIELDS} "
+                          f"and {CHECKPOINT_FIELDS} in this order")
+    return result
 
 
 def _check(name: str, array: np.ndarray, shape: tuple[int | None, ...]) -> np.ndarray:

@@ -174,10 +174,6 @@ class BlockMap:
         """Route length per lane index (K,) [m]."""
         return self.offsets[-1]
 
-    def lanes_per_edge(self) -> np.ndarray:
-        """Number of lanes (through plus ramp lanes) of each route edge (E,)."""
-        return np.array([len(edge.lanes) for edge in self.route])
-
     def route_pose(self, lane: np.ndarray, route_s: np.ndarray,
                    lateral: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """World positions (N, 2) and headings (N,) of route coordinates on through lanes."""
