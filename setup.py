@@ -41,6 +41,7 @@ setup(
             "sim_bridge_node = arl_sim_bridge.bridge_node:main",
             "planner_node = arl_planner.planner_node:main",
             "adapter_node = arl_planner.adapter_node:main",
+            "recorder_node = arl_planner.recorder_node:main",
         ],
     },
 )

@@ -104,10 +104,11 @@ def _stack(args: argparse.Namespace) -> int:
     domain = isolated_domain_id() if args.domain_id is None else args.domain_id
     options = StackOptions(scenario=args.scenario, policy=args.policy, episodes=args.episodes,
                            seed=args.seed, mode=args.mode, domain_id=domain,
-                           with_adapter=not args.no_adapter)
+                           with_adapter=not args.no_adapter, record=not args.no_record,
+                           bag_dir=args.bag_dir, **({"run": args.run} if args.run else {}))
     print(f"arl stack: {args.scenario}, {args.episodes} episode(s), {args.mode}, policy "
-          f"{args.policy}, ROS_DOMAIN_ID={domain} (arl retrain --domain-id {domain})",
-          file=sys.stderr, flush=True)
+          f"{args.policy}, ROS_DOMAIN_ID={domain} (arl retrain --domain-id {domain}), "
+          f"recording to {options.bag or 'nothing (--no-record)'}", file=sys.stderr, flush=True)
     if args.log_dir:
         args.log_dir.mkdir(parents=True, exist_ok=True)
     summary = run_stack(options, log_dir=args.log_dir)
@@ -171,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="ROS_DOMAIN_ID (default: an isolated one from the process id)")
     stack.add_argument("--no-adapter", action="store_true", help="do not start the adapter")
     stack.add_argument("--log-dir", type=Path, help="write each node's output to <node>.log")
+    stack.add_argument("--no-record", action="store_true", help="do not record a bag")
+    stack.add_argument("--bag-dir", type=Path, default=Path("bags"), help="where bags go")
+    stack.add_argument("--run", help="bag name (default run-<UTC time>); never overwritten")
     stack.set_defaults(func=_stack)
 
     retrain = sub.add_parser("retrain", help="call the planner's ~/retrain service")

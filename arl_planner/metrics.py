@@ -91,3 +91,60 @@ def summarise(episodes: list[EpisodeRecord], dt: float = 0.1) -> dict:
         if n else 0.0,
         "steps_mean": float(np.mean([e.steps for e in episodes])) if n else 0.0,
     }
+
+
+class EpisodeBuilder:
+    """Builds :class:`EpisodeRecord` objects from the bridge's reports, as strings.
+
+    Fed the values of ``/arl/episode/step`` (each carries the applied steering and the speed)
+    and ``/arl/episode/outcome``, in any order, live (``arl stack``) or from a bag
+    (``arl bag eval``); so both report the same numbers for the same run.
+    """
+
+    def __init__(self) -> None:
+        self._steps: dict[int, dict[int, tuple[float, float]]] = {}
+        self._outcomes: dict[int, dict[str, str]] = {}
+        self.dt: float | None = None
+        """Control period [s], from the stamps of the step reports."""
+
+    def step(self, values: dict[str, str], stamp_ns: int) -> None:
+        """One ``/arl/episode/step`` report, stamped ``stamp_ns``."""
+        self._steps.setdefault(int(values["episode"]), {})[int(values["step"])] = (
+            float(values["steering"]), float(values["speed"]))
+        if self.dt is None:
+            self.dt = (stamp_ns - int(values["previous_stamp_ns"])) / 1e9
+
+    def outcome(self, values: dict[str, str]) -> None:
+        """One ``/arl/episode/outcome`` report."""
+        self._outcomes[int(values["episode"])] = values
+
+    def records(self) -> list[EpisodeRecord]:
+        """The records of the episodes that have an outcome, in episode order.
+
+        Raises:
+            ValueError: If an episode's step reports are incomplete (messages were lost).
+        """
+        records = []
+        for episode, values in sorted(self._outcomes.items()):
+            steps = self._steps.get(episode, {})
+            expected = int(values["steps"])
+            if sorted(steps) != list(range(1, expected + 1)):
+                raise ValueError(f"episode {episode} ended after {expected} steps but "
+                                 f"{len(steps)} of its step reports are here; messages were "
+                                 "lost")
+            steering, speed = zip(*(steps[i] for i in range(1, expected + 1)), strict=True)
+            records.append(EpisodeRecord(values["outcome"], float(values["reward"]),
+                                         float(values["route_completion"]),
+                                         np.array(steering), np.array(speed),
+                                         map_seed=int(values["map_seed"])))
+        return records
+
+    @property
+    def finished(self) -> list[int]:
+        """Episodes that have an outcome, in the order of :meth:`records`."""
+        return sorted(self._outcomes)
+
+    @property
+    def incomplete(self) -> list[int]:
+        """Episodes with step reports but no outcome (a run cut short)."""
+        return sorted(set(self._steps) - set(self._outcomes))

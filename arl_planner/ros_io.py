@@ -9,9 +9,11 @@ survives the round trip exactly.
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -43,6 +45,34 @@ def qos_profile(spec: QosSpec) -> QoSProfile:
                     "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}[spec.durability],
         history={"keep_last": HistoryPolicy.KEEP_LAST,
                  "keep_all": HistoryPolicy.KEEP_ALL}[spec.history])
+
+
+def qos_spec(profile: QoSProfile) -> QosSpec:
+    """The :class:`~arl_planner.topics.QosSpec` of an rclpy profile (the inverse of
+    :func:`qos_profile` for the policies the stack uses)."""
+    return QosSpec(
+        reliability="best_effort" if profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        else "reliable",
+        durability="transient_local" if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else "volatile",
+        history="keep_all" if profile.history == HistoryPolicy.KEEP_ALL else "keep_last",
+        depth=max(int(profile.depth), 1))
+
+
+@cache
+def message_type(name: str) -> type:
+    """The message class of ``pkg/msg/Type``.
+
+    Raises:
+        ValueError: If ``name`` is not of that form or the type is not installed.
+    """
+    package, kind, cls = ([*name.split("/"), "", ""])[:3]
+    if kind != "msg" or not package or not cls or name.count("/") != 2:
+        raise ValueError(f"message type {name!r} is malformed, expected 'pkg/msg/Type'")
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), cls)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"message type {name!r} is not installed here") from exc
 
 
 def to_time(stamp_ns: int) -> Time:
@@ -223,33 +253,41 @@ def _marker(ns: str, ident: int, kind: int, stamp_ns: int, rgba: tuple[float, ..
     return marker
 
 
-def world_markers(world: Any, stamp_ns: int, *, road: bool = True,
-                  spacing: float = 2.0) -> MarkerArray:
-    """Lanes, road edges, vehicles and objects of a :class:`~arl_sim_bridge.world.World`.
+def _clear_all(stamp_ns: int) -> Marker:
+    # First in every array: viewers drop what the topic drew before (old roads, gone cars).
+    return Marker(header=header(stamp_ns), action=Marker.DELETEALL)
+
+
+def road_markers(world: Any, stamp_ns: int, *, spacing: float = 2.0) -> MarkerArray:
+    """Lane centre lines and road edges of a :class:`~arl_sim_bridge.world.World`.
 
     Args:
         world: The world to draw.
         stamp_ns: Stamp of every marker.
-        road: Include the (static) lane centre lines and road edges.
         spacing: Sampling distance along lanes [m].
     """
     from arl_sim_bridge.world import to_rep103  # the one frame conversion
 
-    markers: list[Marker] = []
-    if road:
-        lanes = world.road.lanes
-        for lane_id in range(len(lanes.length)):
-            s = np.append(np.arange(0.0, lanes.length[lane_id], spacing), lanes.length[lane_id])
-            ids = np.full(len(s), lane_id)
-            for ns, lat, rgba, width in (
-                    ("lanes", 0.0, (0.6, 0.6, 0.6, 0.6), 0.1),
-                    ("road_edges_left", -lanes.width[lane_id] / 2, (1.0, 1.0, 1.0, 1.0), 0.15),
-                    ("road_edges_right", lanes.width[lane_id] / 2, (1.0, 1.0, 1.0, 1.0), 0.15)):
-                xy, _ = to_rep103(*lanes.pose(ids, s, lat))
-                marker = _marker(ns, lane_id, Marker.LINE_STRIP, stamp_ns, rgba)
-                marker.scale.x = width
-                marker.points = [Point(x=x, y=y, z=0.0) for x, y in xy.tolist()]
-                markers.append(marker)
+    markers = [_clear_all(stamp_ns)]
+    lanes = world.road.lanes
+    for lane_id in range(len(lanes.length)):
+        s = np.append(np.arange(0.0, lanes.length[lane_id], spacing), lanes.length[lane_id])
+        ids = np.full(len(s), lane_id)
+        for ns, lat, rgba, width in (
+                ("lanes", 0.0, (0.6, 0.6, 0.6, 0.6), 0.1),
+                ("road_edges_left", -lanes.width[lane_id] / 2, (1.0, 1.0, 1.0, 1.0), 0.15),
+                ("road_edges_right", lanes.width[lane_id] / 2, (1.0, 1.0, 1.0, 1.0), 0.15)):
+            xy, _ = to_rep103(*lanes.pose(ids, s, lat))
+            marker = _marker(ns, lane_id, Marker.LINE_STRIP, stamp_ns, rgba)
+            marker.scale.x = width
+            marker.points = [Point(x=x, y=y, z=0.0) for x, y in xy.tolist()]
+            markers.append(marker)
+    return MarkerArray(markers=markers)
+
+
+def traffic_markers(world: Any, stamp_ns: int) -> MarkerArray:
+    """Vehicles and objects of a :class:`~arl_sim_bridge.world.World`, as boxes."""
+    markers = [_clear_all(stamp_ns)]
     centers, headings, lengths, widths = world.boxes()
     n_vehicles = len(world.traffic)
     for i, ((x, y), yaw, length, width) in enumerate(zip(centers.tolist(), headings.tolist(),

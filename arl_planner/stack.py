@@ -12,9 +12,12 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+from arl_planner.bag import check_run_name, default_run_name
 from arl_planner.config import config_dir
 
+RECORDER = ("arl_recorder", "arl_planner.recorder_node", "arl_recorder.yaml")
 NODES = (("sim_bridge", "arl_sim_bridge.bridge_node", "sim_bridge.yaml"),
          ("arl_planner", "arl_planner.planner_node", "arl_planner.yaml"),
          ("arl_adapter", "arl_planner.adapter_node", "arl_adapter.yaml"))
@@ -46,18 +49,30 @@ class StackOptions:
     mode: str = "lockstep"
     domain_id: int | None = None
     with_adapter: bool = True
+    record: bool = False
+    """Record the run with the recorder node (``arl stack`` does by default)."""
+    bag_dir: Path = Path("bags")
+    run: str = field(default_factory=default_run_name)
+    """Bag name: the run is recorded to ``bag_dir/run``."""
     params: dict[str, dict[str, str]] = field(default_factory=dict)
     """Extra ``-p name:=value`` per node name."""
 
+    @property
+    def bag(self) -> Path | None:
+        """Where the run is recorded (None without recording)."""
+        return self.bag_dir / self.run if self.record else None
+
 
 def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
-    """(node name, argv) of every node, with its parameter file and the options."""
+    """(node name, argv) of every node, with its parameter file and the options; the recorder
+    (when recording) comes first."""
     own = {"sim_bridge": {"scenario": options.scenario, "seed": str(options.seed),
                           "mode": options.mode, "episode_limit": str(options.episodes)},
            "arl_planner": {"policy": options.policy},
-           "arl_adapter": {"policy": options.policy}}
+           "arl_adapter": {"policy": options.policy},
+           "arl_recorder": {"bag_dir": str(options.bag_dir), "run": check_run_name(options.run)}}
     commands = []
-    for name, module, params_file in NODES:
+    for name, module, params_file in ((RECORDER,) if options.record else ()) + NODES:
         if name == "arl_adapter" and not options.with_adapter:
             continue
         argv = [sys.executable, "-m", module, "--ros-args", "--params-file",
@@ -73,10 +88,17 @@ class Processes:
 
     def __init__(self, commands: list[tuple[str, list[str]]], env: dict[str, str],
                  log_dir: Path | None = None) -> None:
+        self.env = env
+        self.log_dir = log_dir
         self.children: dict[str, subprocess.Popen] = {}
+        self.start(commands)
+
+    def start(self, commands: list[tuple[str, list[str]]]) -> None:
+        """Start ``(name, argv)`` children."""
         for name, argv in commands:
-            out = open(log_dir / f"{name}.log", "w") if log_dir else None  # noqa: SIM115
-            self.children[name] = subprocess.Popen(argv, env=env, stdout=out,
+            out = (open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed at exit
+                   if self.log_dir else None)
+            self.children[name] = subprocess.Popen(argv, env=self.env, stdout=out,
                                                    stderr=subprocess.STDOUT if out else None,
                                                    start_new_session=True)
 
@@ -90,16 +112,23 @@ class Processes:
             if proc.poll() is None:
                 proc.send_signal(sig)
 
-    def stop(self, timeout: float = 10.0) -> dict[str, int]:
-        """SIGINT every child, wait up to ``timeout`` s, then kill; return the exit codes."""
-        self.signal(signal.SIGINT)
-        deadline = time.monotonic() + timeout
-        for proc in self.children.values():
-            try:
-                proc.wait(max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+    def stop(self, timeout: float = 10.0, *, last: tuple[str, ...] = (RECORDER[0],)
+             ) -> dict[str, int]:
+        """SIGINT every child (those in ``last`` once the others have exited, so that the
+        recorder gets everything), wait up to ``timeout`` s each round, then kill; return the
+        exit codes."""
+        for names in ([n for n in self.children if n not in last],
+                      [n for n in self.children if n in last]):
+            procs = [self.children[n] for n in names if self.children[n].poll() is None]
+            for proc in procs:
+                proc.send_signal(signal.SIGINT)
+            deadline = time.monotonic() + timeout
+            for proc in procs:
+                try:
+                    proc.wait(max(deadline - time.monotonic(), 0.1))
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
         return {n: p.returncode for n, p in self.children.items()}
 
 
@@ -115,6 +144,7 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
     from rclpy.signals import SignalHandlerOptions
 
     from arl_planner import ros_io
+    from arl_planner.metrics import EpisodeBuilder, summarise
     from arl_planner.topics import default_topics
 
     domain = isolated_domain_id() if options.domain_id is None else options.domain_id
@@ -140,10 +170,21 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
 
     node.create_subscription(DiagnosticArray, spec.name, on_outcome,
                              ros_io.qos_profile(spec.qos))
-    procs = Processes(node_commands(options), env, log_dir)
+    episodes = EpisodeBuilder()  # the live metrics, computed as arl bag eval computes them
+    step_spec = default_topics().episode_step
+    node.create_subscription(DiagnosticArray, step_spec.name, lambda m: episodes.step(
+        ros_io.diagnostic_values(m), ros_io.from_time(m.header.stamp)),
+        ros_io.qos_profile(step_spec.qos))
+    procs = Processes([], env, log_dir)
+    commands = node_commands(options)
     try:
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
+        if options.record:  # the recorder's subscriptions exist before anything is published
+            procs.start(commands[:1])
+            commands = commands[1:]
+            _wait_for_recorder(node, executor, procs, lambda: bool(stop_signal))
+        procs.start(commands)
         while not stop_signal and len(outcomes) < options.episodes:
             executor.spin_once(timeout_sec=0.1)
             if procs.exited():
@@ -165,13 +206,40 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
             signal.signal(sig, handler)
     counts = Counter(o.get("outcome") for o in outcomes)
     rewards = [float(o["reward"]) for o in outcomes if "reward" in o]
+    for values in outcomes:
+        episodes.outcome(values)
+    try:
+        metrics: dict | str = summarise(episodes.records(), dt=episodes.dt or 0.1)
+    except ValueError as exc:  # lost step reports: no metrics rather than wrong ones
+        metrics = str(exc)
     return {"scenario": options.scenario, "policy": options.policy, "mode": options.mode,
             "domain_id": domain, "episodes": len(outcomes), "outcomes": dict(counts),
             "reward_mean": sum(rewards) / len(rewards) if rewards else None,
+            "metrics": metrics, "bag": str(options.bag) if options.bag else None,
             "wall_s": round(time.monotonic() - start, 2),
             "interrupted_by": signal.Signals(stop_signal[0]).name if stop_signal else None,
             "exited_early": {n: c for n, c in early.items() if n != "sim_bridge" or c},
             "exit_codes": codes}
+
+
+def _wait_for_recorder(node: Any, executor: Any, procs: Processes,
+                       stopped: Callable[[], bool], timeout: float = 30.0) -> None:
+    """Spin until the recorder's subscriptions are known here (or it exits, or a signal).
+
+    Raises:
+        RuntimeError: If the recorder exits or its subscriptions do not appear in time.
+    """
+    from arl_planner.topics import default_topics
+
+    odom = default_topics().odom.name  # this process does not subscribe to it itself
+    deadline = time.monotonic() + timeout
+    while not stopped() and node.count_subscribers(odom) == 0:
+        if procs.exited():
+            raise RuntimeError(f"the recorder exited with code {procs.exited()} before "
+                               "recording (see its log)")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the recorder's subscriptions did not appear within {timeout} s")
+        executor.spin_once(timeout_sec=0.05)
 
 
 def call_retrain(domain_id: int, timeout: float = 10.0) -> tuple[bool, str]:

@@ -17,7 +17,8 @@ DURABILITY = ("volatile", "transient_local")
 HISTORY = ("keep_last", "keep_all")
 REQUIRED_TOPICS = ("clock", "odom", "pose", "lidar", "side", "centerline", "checkpoints", "cmd",
                    "cmd_applied", "episode_step", "episode_outcome", "crash", "planner_status",
-                   "markers", "bridge_status", "adapter_decisions", "planner_observation")
+                   "markers", "road_markers", "bridge_status", "adapter_decisions",
+                   "planner_observation")
 REQUIRED_SERVICES = ("reset", "retrain", "planner_set_parameters")
 FRAME_TOPICS = ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")
 """The topics whose messages, matched by stamp, make up one planner frame."""

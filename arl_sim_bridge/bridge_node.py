@@ -109,11 +109,12 @@ class SimBridge(Node):
             self.pubs[key].publish(getattr(msgs, key))
         self.pubs["clock"].publish(Clock(clock=ros_io.to_time(stamp)))
         self.pubs["pose"].publish(ros_io.pose_stamped(frame))
+        world = self.sim.env.world
+        if road:
+            self.pubs["road_markers"].publish(ros_io.road_markers(world, stamp))
         every = self.get_parameter("markers_every").value
-        step = self.sim.env.world.steps
-        if road or (every and step % every == 0):
-            self.pubs["markers"].publish(ros_io.world_markers(self.sim.env.world, stamp,
-                                                              road=road or step == 0))
+        if road or (every and world.steps % every == 0):
+            self.pubs["markers"].publish(ros_io.traffic_markers(world, stamp))
 
     def _status(self, message: str, values: dict, *, warn: bool = True) -> None:
         level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK

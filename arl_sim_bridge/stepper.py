@@ -90,7 +90,8 @@ class Stepper:
         self.episode_reward += reward
         self.frame = self._stamped(self.env.last_frame())
         step = {"step": info["step"], "reward": reward, **info["reward_terms"],
-                "terminated": terminated, "truncated": truncated,
+                "steering": float(command[0]), "throttle": float(command[1]),
+                "speed": info["speed"], "terminated": terminated, "truncated": truncated,
                 "previous_stamp_ns": previous, "episode": self.episodes}
         outcome = crash = None
         if terminated or truncated:

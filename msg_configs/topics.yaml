@@ -33,6 +33,9 @@ topics:
   markers:              {name: /arl/viz/markers, type: visualization_msgs/msg/MarkerArray,
                          qos: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}}
   # Extensions of the shared contract (docs/architecture.md, "ROS nodes"):
+  # The static road of the current episode, latched, so that a late viewer or recorder has it.
+  road_markers:         {name: /arl/viz/road, type: visualization_msgs/msg/MarkerArray,
+                         qos: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}}
   bridge_status:        {name: /arl/bridge/status, type: diagnostic_msgs/msg/DiagnosticArray,
                          qos: {reliability: reliable, durability: volatile, history: keep_last, depth: 20}}
   adapter_decisions:    {name: /arl/adapter/decisions, type: diagnostic_msgs/msg/DiagnosticArray,

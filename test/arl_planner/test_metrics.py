@@ -44,3 +44,39 @@ def test_unknown_outcome_is_refused():
 
 def test_empty_summary():
     assert summarise([])["episodes"] == 0
+
+
+def _steps(episode, steering, speed):
+    return [{"episode": episode, "step": str(i + 1), "steering": repr(a), "speed": repr(v),
+             "previous_stamp_ns": str(i * 100_000_000)}
+            for i, (a, v) in enumerate(zip(steering, speed, strict=True))]
+
+
+def _outcome(episode, steps, **values):
+    return {"episode": episode, "steps": str(steps), "outcome": "success", "reward": "1.5",
+            "route_completion": "1.0", "map_seed": "7", **values}
+
+
+def test_episode_builder_joins_reports_in_any_order():
+    from arl_planner.metrics import EpisodeBuilder
+
+    builder = EpisodeBuilder()
+    builder.outcome(_outcome("0", 2, reward=repr(0.1 + 0.2)))  # the outcome may come first
+    for i, values in enumerate(reversed(_steps("0", [0.1, -0.2], [3.0, 3.5]))):
+        builder.step(values, (2 - i) * 100_000_000)
+    for values in _steps("1", [0.3], [1.0]):
+        builder.step(values, 100_000_000)
+    (record,) = builder.records()
+    assert record.reward == 0.1 + 0.2 and record.map_seed == 7 and record.steps == 2
+    assert record.steering.tolist() == [0.1, -0.2] and record.speed.tolist() == [3.0, 3.5]
+    assert builder.incomplete == [1] and builder.dt == 0.1
+
+
+def test_episode_builder_refuses_an_episode_with_lost_step_reports():
+    from arl_planner.metrics import EpisodeBuilder
+
+    builder = EpisodeBuilder()
+    builder.step(_steps("0", [0.3], [1.0])[0], 100_000_000)
+    builder.outcome(_outcome("0", 3))
+    with pytest.raises(ValueError, match="ended after 3 steps but 1 of its step reports"):
+        builder.records()

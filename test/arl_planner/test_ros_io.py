@@ -14,8 +14,9 @@ from arl_planner.ros_io import (
     from_time,
     qos_profile,
     quaternion_yaw,
+    road_markers,
     to_time,
-    world_markers,
+    traffic_markers,
     yaw_quaternion,
 )
 from arl_planner.topics import default_topics
@@ -86,13 +87,17 @@ def test_diagnostics_round_trip_values() -> None:
     assert values["step"] == "3" and values["done"] == "False" and values["name"] == "episode_step"
 
 
-def test_markers_draw_lanes_edges_vehicles() -> None:
+def test_markers_draw_lanes_edges_vehicles_and_objects() -> None:
     env = ArlDrivingEnv("objects")
     env.reset(seed=0)
-    array = world_markers(env.unwrapped.world, 0)
-    namespaces = {m.ns for m in array.markers}
-    assert {"lanes", "road_edges_left", "road_edges_right"} <= namespaces
-    assert all(len(m.points) >= 2 for m in array.markers if m.ns == "lanes")
+    world = env.unwrapped.world
+    road, traffic = road_markers(world, 0), traffic_markers(world, 0)
+    for array in (road, traffic):  # each array first clears what its topic drew before
+        assert array.markers[0].action == array.markers[0].DELETEALL
+    assert {m.ns for m in road.markers[1:]} == {"lanes", "road_edges_left", "road_edges_right"}
+    assert all(len(m.points) >= 2 for m in road.markers[1:])
+    kinds = [m.ns for m in traffic.markers[1:]]
+    assert kinds.count("vehicles") == len(world.traffic) and "objects" in kinds
 
 
 def test_every_topic_has_a_valid_qos() -> None:

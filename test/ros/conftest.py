@@ -62,12 +62,15 @@ class Probe:
         spec = default_topics().topics[key]
         return self.node.create_publisher(msg_type, spec.name, qos_profile(spec.qos))
 
-    def wait_for(self, condition: Callable[[], bool], what: str, timeout: float = 30.0) -> None:
-        """Spin until ``condition()`` holds; fail naming ``what`` after ``timeout`` s."""
+    def wait_for(self, condition: Callable[[], bool], what: str | Callable[[], str],
+                 timeout: float = 30.0) -> None:
+        """Spin until ``condition()`` holds; fail naming ``what`` (or what it returns then)
+        after ``timeout`` s."""
         deadline = time.monotonic() + timeout
         while not condition():
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+                text = what() if callable(what) else what
+                raise AssertionError(f"timed out after {timeout} s waiting for {text}")
             self.executor.spin_once(timeout_sec=0.05)
 
     def close(self) -> None:

@@ -13,6 +13,7 @@ from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from sensor_msgs.msg import Joy, LaserScan
 from std_msgs.msg import Float32MultiArray
+from visualization_msgs.msg import MarkerArray
 
 from arl_planner import ros_io
 from arl_planner.observation import build_observation
@@ -34,7 +35,7 @@ def test_full_stack_runs_lockstep_episodes_and_the_adapter_retrains(probe, child
     outcomes = probe.collect("episode_outcome", DiagnosticArray)
     decisions = probe.collect("adapter_decisions", DiagnosticArray)
     steps = probe.collect("episode_step", DiagnosticArray)
-    markers = probe.collect("markers", __import__("visualization_msgs.msg").msg.MarkerArray)
+    road = probe.collect("road_markers", MarkerArray)
     children.start("planner", PLANNER, policy=checkpoint)
     # A threshold no untrained policy reaches: the first episode is a failure on purpose.
     children.start("adapter", ADAPTER, policy=checkpoint, train_avg_reward=1000.0)
@@ -44,7 +45,12 @@ def test_full_stack_runs_lockstep_episodes_and_the_adapter_retrains(probe, child
     assert [r["episode"] for r in results] == ["0", "1"]
     assert all(r["outcome"] in ("success", "crash_vehicle", "crash_object", "out_of_road",
                                 "timeout") for r in results)
-    # Episode 1: the probe may match the bridge's publishers only during episode 0.
+    # Episode 1: the probe may match the bridge's publishers only during episode 0. The last
+    # step and the outcome travel on different topics, so either may be taken first.
+    probe.wait_for(lambda: any(v["episode"] == "1" and v["step"] == results[1]["steps"]
+                               for v in _values(steps)),
+                   lambda: f"the last step of episode 1, {results[1]}: got "
+                           f"{[(v['episode'], v['step']) for v in _values(steps)][-5:]}", 10)
     last_step = [v for v in _values(steps) if v["episode"] == "1"][-1]
     assert last_step["step"] == results[1]["steps"]
     assert last_step["terminated"] == str(results[1]["outcome"] != "timeout")
@@ -56,7 +62,8 @@ def test_full_stack_runs_lockstep_episodes_and_the_adapter_retrains(probe, child
     answered = next(d for d in _values(decisions) if "retrain_message" in d)
     assert answered["retrain_success"] == "True" or "too few" in answered["retrain_message"]
     assert bridge.wait(10) == 0, children.log("bridge")
-    assert any(m.ns == "lanes" for arr in markers for m in arr.markers)
+    # Latched: the road of the current episode reaches even a subscriber that matched late.
+    assert any(m.ns == "lanes" for arr in road for m in arr.markers)
 
 
 def test_planner_observation_over_dds_equals_the_env_observation(probe, children,

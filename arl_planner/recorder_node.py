@@ -1,0 +1,103 @@
+"""``arl_recorder`` node: records topics to a rosbag2 directory with MCAP storage under ``bags/``.
+
+Subscriptions take the raw CDR bytes (``raw=True``), which go into the bag unchanged
+(:class:`arl_planner.bag.BagWriter`). The stack's topics (``msg_configs/topics.yaml``) are
+subscribed at once with their QoS; any other topic in the ``topics`` parameter is subscribed
+as soon as discovery tells its type. SIGINT and SIGTERM close the bag; after a ``kill -9`` the
+MCAP file is readable up to its last complete chunk (``arl bag eval`` reads it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+
+from arl_planner import ros_io
+from arl_planner.bag import BagWriter, check_run_name, default_run_name
+from arl_planner.node_main import run_node
+from arl_planner.topics import QosSpec, default_topics
+
+NODE_NAME = "arl_recorder"
+READER_DEPTH = 1000
+"""History of each recorder subscription: a slow moment of the recorder must not drop messages."""
+
+
+class Recorder(Node):
+    """Records every topic of its ``topics`` parameter into ``<bag_dir>/<run>/``."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.bag: BagWriter | None = None
+        known = default_topics()
+        self._known = {spec.name: spec for spec in known.topics.values()}
+        self.declare_parameter("topics", [spec.name for spec in known.topics.values()],
+                               ParameterDescriptor(description="topics to record (default: every "
+                                                   "topic of msg_configs/topics.yaml)",
+                                                   read_only=True))
+        self.declare_parameter("bag_dir", "bags", ParameterDescriptor(
+            description="directory of the bags", read_only=True))
+        self.declare_parameter("run", "", ParameterDescriptor(
+            description="bag name under bag_dir ([A-Za-z0-9_.-]+; empty: run-<UTC time>); an "
+                        "existing bag is never overwritten", read_only=True))
+        topics = list(self.get_parameter("topics").value)
+        bad = [t for t in topics if not isinstance(t, str) or not t.startswith("/")]
+        if not topics or bad:
+            raise ValueError(f"parameter topics={topics!r}: expected a non-empty list of "
+                             f"absolute topic names; bad entries {bad!r}")
+        run = check_run_name(self.get_parameter("run").value or default_run_name())
+        self.bag = BagWriter(Path(self.get_parameter("bag_dir").value) / run)
+        self._pending = [t for t in topics if t not in self._known]
+        for topic in topics:
+            if topic in self._known:
+                spec = self._known[topic]
+                self._subscribe(topic, spec.type, spec.qos)
+        if self._pending:
+            self.create_timer(0.5, self._discover)
+        self.get_logger().info(f"recording {len(topics)} topics to {self.bag.path}")
+
+    def _subscribe(self, topic: str, msgtype: str, qos: QosSpec) -> None:
+        assert self.bag is not None
+        self.bag.add_topic(topic, msgtype, [qos])
+        write = self.bag.write
+        clock = self.get_clock()
+
+        def on_message(raw: bytes) -> None:
+            write(topic, clock.now().nanoseconds, raw)
+
+        self.create_subscription(ros_io.message_type(msgtype), topic, on_message,
+                                 ros_io.qos_profile(replace(qos, depth=max(qos.depth,
+                                                                           READER_DEPTH))),
+                                 raw=True)
+
+    def _discover(self) -> None:
+        types = dict(self.get_topic_names_and_types())
+        for topic in [t for t in self._pending if t in types]:
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            qos = ros_io.qos_spec(publishers[0].qos_profile)
+            self._subscribe(topic, types[topic][0], qos)
+            self._pending.remove(topic)
+            self.get_logger().info(f"recording {topic} ({types[topic][0]})")
+
+    def destroy_node(self) -> None:
+        """Close the bag (summary, index, ``metadata.yaml``), then the node."""
+        if self.bag is not None:
+            self.bag.close()
+            counts = dict(sorted(self.bag.counts.items()))
+            self.get_logger().info(f"closed {self.bag.path}: {sum(counts.values())} messages "
+                                   f"{counts}")
+            self.bag = None
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Record until SIGINT or SIGTERM."""
+    run_node(NODE_NAME, Recorder, args)
+
+
+if __name__ == "__main__":
+    main()
