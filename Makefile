@@ -16,9 +16,12 @@ $(STAMP): requirements.txt requirements-dev.txt constraints.txt setup.py
 venv: $(STAMP)
 
 # The whole stack over DDS on S1 with the default policy (episode outcomes and a summary),
+# recorded to bags/demo-<time>; the bag evaluated offline (out/bag_eval/demo-<time>/*.png);
 # then one episode rendered to out/demo.gif.
+DEMO_RUN := demo-$(shell date -u +%Y%m%d-%H%M%S)
 demo: venv
-	$(VENV)/bin/arl stack --scenario s1 --episodes 3 --policy default
+	$(VENV)/bin/arl stack --scenario s1 --episodes 3 --policy default --run $(DEMO_RUN)
+	$(VENV)/bin/arl bag eval bags/$(DEMO_RUN) --policy default
 	$(VENV)/bin/arl demo --scenario s1 --policy default --gif out/demo.gif
 
 lint: venv
@@ -37,6 +40,7 @@ colcon: venv
 	test -x install/arl_planner/lib/arl_planner/sim_bridge_node
 	test -x install/arl_planner/lib/arl_planner/planner_node
 	test -x install/arl_planner/lib/arl_planner/adapter_node
+	test -x install/arl_planner/lib/arl_planner/recorder_node
 	test -f install/arl_planner/share/arl_planner/msg_configs/observation.yaml
 	@echo "colcon: install/arl_planner/lib/arl_planner holds: $$(ls install/arl_planner/lib/arl_planner | tr '\n' ' ')"
 

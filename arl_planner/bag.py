@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import re
 import time
-import warnings
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -125,6 +124,15 @@ class BagWriter:
         self._writer.write(self._connections[topic], stamp_ns, raw)
         self.counts[topic] += 1
 
+    def flush(self) -> None:
+        """End the current MCAP chunk and hand the file's buffer to the OS: after a crash
+        (``kill -9``) the bag is readable up to here. rosbags itself ends a chunk only at 1 MiB.
+        """
+        storage = self._writer.storage
+        if storage.chunk.bio.tell():
+            storage.close_chunk()
+        storage.bio.flush()
+
     def close(self) -> None:
         """Write the summary, the index and ``metadata.yaml``."""
         self._writer.close()
@@ -138,7 +146,8 @@ class BagScan:
         path: The bag (directory or file).
         files: The MCAP files read, in order.
         finalised: Whether ``metadata.yaml`` exists (the recorder closed the bag).
-        types: ``pkg/msg/Type`` per topic.
+        listed: ``pkg/msg/Type`` per topic as ``metadata.yaml`` lists them (empty if none).
+        types: ``pkg/msg/Type`` per topic, as the scan met them.
         counts: Messages read per topic.
         stopped: Where and why reading stopped early (None when each file was read to its end).
     """
@@ -146,14 +155,15 @@ class BagScan:
     path: Path
     files: list[Path]
     finalised: bool
+    listed: dict[str, str] = field(default_factory=dict)
     types: dict[str, str] = field(default_factory=dict)
     counts: Counter[str] = field(default_factory=Counter)
     stopped: str | None = None
 
 
-def _mcap_files(path: Path) -> tuple[list[Path], bool]:
+def _mcap_files(path: Path) -> tuple[list[Path], dict[str, str] | None]:
     if path.is_file():
-        return [path], False
+        return [path], None
     if not path.is_dir():
         raise BagError(f"bag {path} does not exist, expected a rosbag2 directory or .mcap file")
     meta = path / "metadata.yaml"
@@ -161,11 +171,13 @@ def _mcap_files(path: Path) -> tuple[list[Path], bool]:
         files = sorted(path.glob("*.mcap"))
         if not files:
             raise BagError(f"bag {path} has neither metadata.yaml nor any .mcap file")
-        return files, False
+        return files, None
     try:
         info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
         version, storage = int(info["version"]), info["storage_identifier"]
         files = [path / name for name in info["relative_file_paths"]]
+        listed = {t["topic_metadata"]["name"]: t["topic_metadata"]["type"]
+                  for t in info["topics_with_message_count"]}
     except (yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
         raise BagError(f"{meta} is not a rosbag2 metadata file: {exc!r}") from exc
     if storage != "mcap":
@@ -175,7 +187,7 @@ def _mcap_files(path: Path) -> tuple[list[Path], bool]:
     missing = [str(f) for f in files if not f.exists()]
     if missing:
         raise BagError(f"bag {path} lists files that do not exist: {missing}")
-    return files, True
+    return files, listed
 
 
 def open_bag(path: Path) -> BagScan:
@@ -184,8 +196,8 @@ def open_bag(path: Path) -> BagScan:
     Raises:
         BagError: If there is no bag at ``path`` or its metadata is not rosbag2 MCAP.
     """
-    files, finalised = _mcap_files(Path(path))
-    return BagScan(Path(path), files, finalised)
+    files, listed = _mcap_files(Path(path))
+    return BagScan(Path(path), files, listed is not None, listed or {})
 
 
 def iter_messages(scan: BagScan) -> Iterator[tuple[str, int, bytes]]:
@@ -220,8 +232,8 @@ def iter_messages(scan: BagScan) -> Iterator[tuple[str, int, bytes]]:
 
 
 def decode(msgtype: str, raw: bytes) -> Any | None:
-    """The rclpy message of a raw CDR message; None (with a warning, once per type) when the
-    type is unknown here."""
+    """The rclpy message of a raw CDR message; None when the type is unknown here (callers
+    report such topics: :class:`arl_planner.bag_eval.Recording` ``skipped``)."""
     from rclpy.serialization import deserialize_message
 
     from arl_planner.ros_io import message_type
@@ -229,12 +241,5 @@ def decode(msgtype: str, raw: bytes) -> Any | None:
     try:
         cls = message_type(msgtype)
     except ValueError:
-        _warn_unknown(msgtype)
         return None
     return deserialize_message(raw, cls)
-
-
-@cache
-def _warn_unknown(msgtype: str) -> None:
-    warnings.warn(f"message type {msgtype!r} is unknown here; its messages are skipped",
-                  stacklevel=3)

@@ -12,6 +12,7 @@ frames are rebuilt with :func:`arl_planner.ros_io.frame_from_messages` and
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,7 +45,7 @@ class Recording:
         roads: ``(stamp_ns, [polyline (n, 2)])`` of every road message.
         frames: Complete frames by stamp (only when asked for).
         commands: The planner's first ``/arl/cmd`` axes per stamp they answer (when asked for).
-        skipped: Messages whose type is unknown here, per topic.
+        skipped: Topics whose message type is unknown here (their messages are skipped).
     """
 
     scan: BagScan
@@ -54,7 +55,7 @@ class Recording:
     roads: list[tuple[int, list[np.ndarray]]] = field(default_factory=list)
     frames: dict[int, ros_io.FrameMessages] = field(default_factory=dict)
     commands: dict[int, np.ndarray] = field(default_factory=dict)
-    skipped: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
 
 
 def load_recording(path: Path, *, frames: bool = False) -> Recording:
@@ -75,7 +76,6 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
             continue
         msg = decode(rec.scan.types[topic], raw)
         if msg is None:
-            rec.skipped[topic] = rec.skipped.get(topic, 0) + 1
             continue
         if key in FRAME_TOPICS and frames:
             parts = assembler.add(key, ros_io.from_time(msg.header.stamp), msg)
@@ -96,9 +96,16 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
         elif key == "cmd":  # the first answer counts, as in the bridge (later: watchdog stops)
             rec.commands.setdefault(ros_io.from_time(msg.header.stamp),
                                     np.array(msg.axes, np.float32))
+    for topic, msgtype in rec.scan.types.items():
+        try:
+            ros_io.message_type(msgtype)
+        except ValueError:
+            rec.skipped[topic] = msgtype
+            warnings.warn(f"topic {topic}: message type {msgtype!r} is unknown here; its "
+                          f"{rec.scan.counts[topic]} messages are skipped", stacklevel=2)
     needed = METRIC_TOPICS + (POLICY_TOPICS if frames else ())
     missing = sorted(topics[k].name for k in needed if topics[k].name not in rec.scan.counts
-                     and topics[k].name not in rec.skipped)
+                     or topics[k].name in rec.skipped)
     if missing:
         raise BagError(f"bag {path} lacks the topics {missing}, which "
                        f"{'--policy / --from-bag need' if frames else 'evaluation needs'}; it "
@@ -291,3 +298,45 @@ def plot_bag(report: dict[str, Any], rec: Recording, out: Path, *,
         fig.savefig(paths[1], dpi=100)
         plt.close(fig)
     return paths
+
+
+def train_from_bags(bags: list[Path], init: Path, out: Path, *, updates: int,
+                    seed: int = 0) -> dict[str, Any]:
+    """Offline batch learning from logged drives: fill a replay buffer with every recorded
+    transition of ``bags`` and run ``updates`` TD3 updates, starting from checkpoint ``init``.
+
+    Returns:
+        A summary: transitions, the critic loss of the first and of the last update chunk, and
+        the checkpoint written to ``out``.
+
+    Raises:
+        BagError: If a bag cannot be read or holds no transitions.
+        ValueError: If ``updates`` < 1.
+    """
+    from arl_planner.replay_buffer import ReplayBuffer
+    from arl_planner.td3 import TD3
+
+    if updates < 1:
+        raise ValueError(f"updates={updates}, expected >= 1")
+    layout = default_layout()
+    transitions = [t for bag in bags for t in bag_transitions(load_recording(bag, frames=True))]
+    if not transitions:
+        raise BagError(f"the bags {[str(b) for b in bags]} hold no complete transition")
+    agent, info = TD3.load(init, expected_layout_hash=layout.layout_hash)
+    buffer = ReplayBuffer(layout.size, 2, len(transitions), seed=seed)
+    for t in transitions:
+        buffer.add(t.state, t.action, t.next_state, t.reward, t.done)
+    chunk = max(1, updates // 10)
+    losses, done = [], 0
+    while done < updates:
+        n = min(chunk, updates - done)
+        losses.append(agent.train(buffer, n)["critic_loss"])
+        done += n
+    agent.save(out, metadata={"observation_layout_hash": layout.layout_hash,
+                              "train_avg_reward": info.train_avg_reward,
+                              "steps_trained": info.steps_trained,
+                              "offline": {"from_bags": [str(b) for b in bags], "init": str(init),
+                                          "transitions": len(transitions), "updates": updates,
+                                          "seed": seed}})
+    return {"transitions": len(transitions), "updates": updates,
+            "critic_loss_first": losses[0], "critic_loss_last": losses[-1], "out": str(out)}

@@ -63,6 +63,17 @@ def _train(args: argparse.Namespace) -> int:
             overrides[key] = getattr(args, key)
     if args.batch_size is not None:
         overrides["td3"] = {"batch_size": args.batch_size}
+    if args.from_bag:
+        from arl_planner.bag_eval import train_from_bags
+        from arl_planner.policy import resolve_policy
+
+        init = resolve_policy(str(args.resume) if args.resume else "default")
+        out = args.out or Path("runs") / "from_bag"
+        print(f"offline TD3 on {len(args.from_bag)} bag(s) from {init}: {args.updates} updates "
+              f"-> {out}", file=sys.stderr)
+        print(json.dumps(train_from_bags(args.from_bag, init, out, updates=args.updates,
+                                         seed=args.seed or 0)))
+        return 0
     model = load_model(args.model, overrides)
     out = args.out or Path("runs") / model.name
     print(f"training {model.name} ({model.description}) on {model.scenario} for "
@@ -116,6 +127,40 @@ def _stack(args: argparse.Namespace) -> int:
     return 0 if summary["episodes"] == args.episodes or summary["interrupted_by"] else 1
 
 
+def _bag_eval(args: argparse.Namespace) -> int:
+    """Evaluate a recorded run offline (and a candidate policy open-loop on it)."""
+    from arl_planner.bag_eval import evaluate_bag, format_bag_report, plot_bag
+    from arl_planner.policy import resolve_policy
+
+    policy = resolve_policy(args.policy) if args.policy else None
+    report, recording = evaluate_bag(args.bag, policy=policy)
+    if not args.no_plots:
+        out = args.plots or Path("out") / "bag_eval" / args.bag.resolve().name
+        report["plots"] = [str(p) for p in plot_bag(report, recording, out)]
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(format_bag_report(report))
+        for path in report.get("plots", []):
+            print(f"  plot: {path}")
+    return 0
+
+
+def _bag_play(args: argparse.Namespace) -> int:
+    """Republish a bag at its recorded timing."""
+    import signal
+
+    from arl_planner.bag_play import play_bag
+
+    stop: list[int] = []
+    signal.signal(signal.SIGINT, lambda num, _frame: stop.append(num))
+    summary = play_bag(args.bag, rate=args.rate, topics=args.topics, domain_id=args.domain_id,
+                       delay=args.delay, should_stop=lambda: bool(stop),
+                       echo=lambda text: print(text, file=sys.stderr))
+    print(json.dumps(summary))
+    return 0
+
+
 def _retrain(args: argparse.Namespace) -> int:
     """Call the planner's ~/retrain service and print its response."""
     from arl_planner.stack import call_retrain
@@ -146,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", type=Path, help="run directory (default runs/<model>)")
     train.add_argument("--resume", type=Path, help="checkpoint directory to continue from")
     train.add_argument("--threads", type=int, help="torch threads")
+    train.add_argument("--from-bag", type=Path, nargs="+", metavar="BAG",
+                       help="offline: TD3 updates on the recorded transitions of these bags, "
+                            "starting from --resume (default: the shipped policy)")
+    train.add_argument("--updates", type=int, default=1000, help="with --from-bag: updates")
     train.set_defaults(func=_train)
 
     evaluate = sub.add_parser("eval", help="evaluate a policy on held-out maps")
@@ -176,6 +225,24 @@ def build_parser() -> argparse.ArgumentParser:
     stack.add_argument("--bag-dir", type=Path, default=Path("bags"), help="where bags go")
     stack.add_argument("--run", help="bag name (default run-<UTC time>); never overwritten")
     stack.set_defaults(func=_stack)
+
+    bag = sub.add_parser("bag", help="recorded runs: evaluate or replay a bag")
+    bag_sub = bag.add_subparsers(dest="bag_command", required=True)
+    bag_eval = bag_sub.add_parser("eval", help="metrics and plots of a recorded run")
+    bag_eval.add_argument("bag", type=Path, help="rosbag2 directory (bags/<run>) or .mcap file")
+    bag_eval.add_argument("--policy", help="candidate checkpoint to run open-loop on the frames")
+    bag_eval.add_argument("--json", action="store_true", help="print the full report as JSON")
+    bag_eval.add_argument("--plots", type=Path, help="plot directory (default out/bag_eval/<run>)")
+    bag_eval.add_argument("--no-plots", action="store_true", help="no PNGs")
+    bag_eval.set_defaults(func=_bag_eval)
+    bag_play = bag_sub.add_parser("play", help="republish a bag at its recorded timing")
+    bag_play.add_argument("bag", type=Path, help="rosbag2 directory (bags/<run>) or .mcap file")
+    bag_play.add_argument("--rate", type=float, default=1.0, help="speed factor")
+    bag_play.add_argument("--topics", nargs="+", help="only these topics")
+    bag_play.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the env's)")
+    bag_play.add_argument("--delay", type=float, default=1.0,
+                          help="seconds between creating the publishers and the first message")
+    bag_play.set_defaults(func=_bag_play)
 
     retrain = sub.add_parser("retrain", help="call the planner's ~/retrain service")
     retrain.add_argument("--domain-id", type=int, required=True, help="the stack's ROS_DOMAIN_ID")

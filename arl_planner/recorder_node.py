@@ -3,8 +3,9 @@
 Subscriptions take the raw CDR bytes (``raw=True``), which go into the bag unchanged
 (:class:`arl_planner.bag.BagWriter`). The stack's topics (``msg_configs/topics.yaml``) are
 subscribed at once with their QoS; any other topic in the ``topics`` parameter is subscribed
-as soon as discovery tells its type. SIGINT and SIGTERM close the bag; after a ``kill -9`` the
-MCAP file is readable up to its last complete chunk (``arl bag eval`` reads it).
+as soon as discovery tells its type. SIGINT and SIGTERM close the bag; a chunk ends every
+``flush_period`` seconds, so after a ``kill -9`` the MCAP file is readable up to its last complete
+chunk (``arl bag eval`` reads it).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
 
 from arl_planner import ros_io
@@ -39,6 +40,10 @@ class Recorder(Node):
                                                    read_only=True))
         self.declare_parameter("bag_dir", "bags", ParameterDescriptor(
             description="directory of the bags", read_only=True))
+        self.declare_parameter("flush_period", 1.0, ParameterDescriptor(
+            description="seconds between MCAP chunk ends: at most this much is lost to a "
+                        "kill -9 (0.05 to 60)", read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
         self.declare_parameter("run", "", ParameterDescriptor(
             description="bag name under bag_dir ([A-Za-z0-9_.-]+; empty: run-<UTC time>); an "
                         "existing bag is never overwritten", read_only=True))
@@ -56,6 +61,7 @@ class Recorder(Node):
                 self._subscribe(topic, spec.type, spec.qos)
         if self._pending:
             self.create_timer(0.5, self._discover)
+        self.create_timer(self.get_parameter("flush_period").value, self.bag.flush)
         self.get_logger().info(f"recording {len(topics)} topics to {self.bag.path}")
 
     def _subscribe(self, topic: str, msgtype: str, qos: QosSpec) -> None:
