@@ -10,10 +10,14 @@ chunk (``arl bag eval`` reads it).
 
 from __future__ import annotations
 
+import signal
+import time
 from dataclasses import replace
 from pathlib import Path
 
+import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 
 from arl_planner import ros_io
@@ -24,6 +28,10 @@ from arl_planner.topics import QosSpec, default_topics
 NODE_NAME = "arl_recorder"
 READER_DEPTH = 1000
 """History of each recorder subscription: a slow moment of the recorder must not drop messages."""
+DRAIN_QUIET = 0.3
+DRAIN_TIMEOUT = 5.0
+"""After a stop signal: write arriving messages until none came for DRAIN_QUIET s (at most
+DRAIN_TIMEOUT s)."""
 
 
 class Recorder(Node):
@@ -100,9 +108,29 @@ class Recorder(Node):
         super().destroy_node()
 
 
+def _record_until_signal(node: Recorder, executor: Executor | None = None) -> None:
+    # SIGINT / SIGTERM only set a flag, so that the messages DDS has already delivered (and
+    # acknowledged) to our subscriptions are written before the bag closes.
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda num, _frame: stop.append(num))
+    if executor is None:
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+    while not stop and rclpy.ok():
+        executor.spin_once(timeout_sec=0.1)
+    assert node.bag is not None
+    quiet_since, written = time.monotonic(), -1
+    deadline = time.monotonic() + DRAIN_TIMEOUT
+    while time.monotonic() - quiet_since < DRAIN_QUIET and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+        if node.bag.counts.total() != written:
+            quiet_since, written = time.monotonic(), node.bag.counts.total()
+
+
 def main(args: list[str] | None = None) -> None:
-    """Record until SIGINT or SIGTERM."""
-    run_node(NODE_NAME, Recorder, args)
+    """Record until SIGINT or SIGTERM, then write what has arrived and close the bag."""
+    run_node(NODE_NAME, Recorder, args, spin=_record_until_signal)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,89 @@
+"""Recording over real DDS: the recorder node in its own process, on this module's domain."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
+
+from arl_planner import ros_io
+from arl_planner.bag import decode, iter_messages, open_bag
+from arl_planner.bag_eval import evaluate_bag
+from arl_planner.stack import StackOptions, run_stack
+from arl_planner.topics import FRAME_TOPICS, default_topics
+
+pytestmark = pytest.mark.ros
+
+RECORDER = "arl_planner.recorder_node"
+TOPICS = default_topics()
+
+
+def test_stack_records_every_message_and_the_bag_gives_the_live_metrics(
+        ros_domain: int, tmp_path: Path, checkpoint: Path) -> None:
+    options = StackOptions(scenario="s1", policy=str(checkpoint), episodes=2, seed=4,
+                           domain_id=ros_domain, with_adapter=False, record=True,
+                           bag_dir=tmp_path, run="run")
+    summary = run_stack(options, echo=lambda _: None, log_dir=tmp_path)
+    assert summary["episodes"] == 2 and summary["exit_codes"]["arl_recorder"] == 0, summary
+    report, rec = evaluate_bag(tmp_path / "run")
+    # Parity: the metrics of the bag equal, exactly, those arl stack computed live.
+    assert report["summary"] == summary["metrics"]
+    assert report["finalised"] and report["stopped"] is None
+    # No drops at full lockstep speed: every message the bridge published is in the bag.
+    steps = sum(e["steps"] for e in report["episodes"])
+    statuses = _reports(tmp_path / "run", TOPICS.bridge_status.name)
+    repeats = sum(s.get("event") == "timeout" for s in statuses)
+    frames = steps + 2 + repeats
+    counts = rec.scan.counts
+    for key in (*FRAME_TOPICS, "pose", "clock"):
+        assert counts[TOPICS.topics[key].name] == frames, (key, counts)
+    assert counts[TOPICS.episode_step.name] == steps
+    assert counts[TOPICS.episode_outcome.name] == 2
+    assert counts[TOPICS.road_markers.name] == 2
+
+
+def _reports(bag: Path, topic: str) -> list[dict[str, str]]:
+    scan = open_bag(bag)
+    return [ros_io.diagnostic_values(decode(scan.types[t], raw))
+            for t, _, raw in iter_messages(scan) if t == topic]
+
+
+def _record_reports(probe, children, tmp_path: Path, n: int) -> object:
+    """Start a recorder, publish ``n`` step reports once it has matched, wait for the acks."""
+    recorder = children.start("recorder", RECORDER, bag_dir=tmp_path, run="run",
+                              flush_period=0.1)
+    pub = probe.publisher("episode_step", DiagnosticArray)
+    probe.wait_for(lambda: pub.get_subscription_count() > 0, "the recorder's subscription", 30)
+    for i in range(n):
+        pub.publish(ros_io.diagnostic_array("episode_step", {"step": i + 1}, i))
+    assert pub.wait_for_all_acked(Duration(seconds=10))
+    return recorder
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_and_sigint_finalise_the_bag(probe, children, tmp_path: Path, sig) -> None:
+    recorder = _record_reports(probe, children, tmp_path, 50)
+    recorder.send_signal(sig)
+    assert recorder.wait(10) == 0, children.log("recorder")
+    scan = open_bag(tmp_path / "run")
+    assert scan.finalised
+    steps = _reports(tmp_path / "run", TOPICS.episode_step.name)
+    assert [s["step"] for s in steps] == [str(i + 1) for i in range(50)]
+
+
+def test_after_kill_9_the_bag_is_readable_up_to_its_last_chunk(probe, children,
+                                                               tmp_path: Path) -> None:
+    recorder = _record_reports(probe, children, tmp_path, 50)
+    bag = tmp_path / "run"
+    probe.wait_for(lambda: len(_reports(bag, TOPICS.episode_step.name)) == 50,
+                   "the reports in a complete chunk on disk", 10)  # flush_period 0.1 s
+    recorder.kill()
+    recorder.wait(10)
+    scan = open_bag(bag)
+    assert not scan.finalised
+    assert len(_reports(bag, TOPICS.episode_step.name)) == 50
+    list(iter_messages(scan))
+    assert "cut short" in scan.stopped  # no summary, no footer: it says where it stopped
