@@ -66,8 +66,11 @@ class StackOptions:
 def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
     """(node name, argv) of every node, with its parameter file and the options; the recorder
     (when recording) comes first."""
+    # Lockstep waits for the recorder's and this process's subscriptions too: nothing is lost.
     own = {"sim_bridge": {"scenario": options.scenario, "seed": str(options.seed),
-                          "mode": options.mode, "episode_limit": str(options.episodes)},
+                          "mode": options.mode, "episode_limit": str(options.episodes),
+                          "min_frame_subscribers": str(1 + options.record),
+                          "min_step_subscribers": str(2 + options.record)},
            "arl_planner": {"policy": options.policy},
            "arl_adapter": {"policy": options.policy},
            "arl_recorder": {"bag_dir": str(options.bag_dir), "run": check_run_name(options.run)}}
@@ -172,9 +175,16 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
                              ros_io.qos_profile(spec.qos))
     episodes = EpisodeBuilder()  # the live metrics, computed as arl bag eval computes them
     step_spec = default_topics().episode_step
-    node.create_subscription(DiagnosticArray, step_spec.name, lambda m: episodes.step(
-        ros_io.diagnostic_values(m), ros_io.from_time(m.header.stamp)),
-        ros_io.qos_profile(step_spec.qos))
+    steps: dict[str, float] = {"count": 0}  # the stepping rate, from the reports' arrivals
+
+    def on_step(msg: DiagnosticArray) -> None:
+        episodes.step(ros_io.diagnostic_values(msg), ros_io.from_time(msg.header.stamp))
+        steps["last"] = time.monotonic()
+        steps.setdefault("first", steps["last"])
+        steps["count"] += 1
+
+    node.create_subscription(DiagnosticArray, step_spec.name, on_step,
+                             ros_io.qos_profile(step_spec.qos))
     procs = Processes([], env, log_dir)
     commands = node_commands(options)
     try:
@@ -216,6 +226,8 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
             "domain_id": domain, "episodes": len(outcomes), "outcomes": dict(counts),
             "reward_mean": sum(rewards) / len(rewards) if rewards else None,
             "metrics": metrics, "bag": str(options.bag) if options.bag else None,
+            "steps_per_s": round((steps["count"] - 1) / (steps["last"] - steps["first"]), 1)
+            if steps["count"] > 1 else None,
             "wall_s": round(time.monotonic() - start, 2),
             "interrupted_by": signal.Signals(stop_signal[0]).name if stop_signal else None,
             "exited_early": {n: c for n, c in early.items() if n != "sim_bridge" or c},

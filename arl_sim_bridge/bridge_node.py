@@ -63,6 +63,12 @@ class SimBridge(Node):
             "older than this is replaced by the safe stop [s]", lo=0.01, hi=60.0))
         self.declare_parameter("episode_limit", 0, _describe(
             "stop after this many episodes (0: never)", lo=0, hi=1_000_000, integer=True))
+        self.declare_parameter("min_frame_subscribers", 1, _describe(
+            "lockstep starts once every frame topic has this many subscribers (the planner; "
+            "+1 for a recorder)", lo=1, hi=100, integer=True, read_only=True))
+        self.declare_parameter("min_step_subscribers", 1, _describe(
+            "... and /arl/episode/step this many (the planner; +1 for each listener such as "
+            "arl stack or a recorder)", lo=1, hi=100, integer=True, read_only=True))
         self.declare_parameter("markers_every", 10, _describe(
             "publish /arl/viz/markers every this many steps (0: only at episode start)", lo=0,
             hi=10_000, integer=True))
@@ -152,8 +158,11 @@ class SimBridge(Node):
 
     def _matched(self) -> bool:
         # First messages are lost before discovery matches, so lockstep waits for both ends.
+        frames = self.get_parameter("min_frame_subscribers").value
         return (self.count_publishers(self.topics.cmd.name) > 0
-                and all(self.pubs[k].get_subscription_count() > 0 for k in FRAME_TOPICS))
+                and all(self.pubs[k].get_subscription_count() >= frames for k in FRAME_TOPICS)
+                and self.pubs["episode_step"].get_subscription_count()
+                >= self.get_parameter("min_step_subscribers").value)
 
     def _on_timer(self) -> None:
         if self.finished:

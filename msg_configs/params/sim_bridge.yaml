@@ -8,3 +8,5 @@ sim_bridge:
     cmd_timeout: 1.0      # lockstep: repeat the frame after this wait; realtime: stale command [s]
     episode_limit: 0      # stop after this many episodes (0: never)
     markers_every: 10     # /arl/viz/markers every N steps (0: episode start only)
+    min_frame_subscribers: 1  # lockstep starts when each frame topic has this many (+1: recorder)
+    min_step_subscribers: 1   # ... and /arl/episode/step this many (+1 per listener)

@@ -11,83 +11,23 @@ import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
-from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader
 
 from arl_planner import ros_io
 from arl_planner.bag import BagError, BagWriter, iter_messages, open_bag
 from arl_planner.bag_eval import bag_transitions, evaluate_bag, load_recording, plot_bag
-from arl_planner.metrics import EpisodeRecord, summarise
-from arl_planner.observation import build_observation, default_layout
+from arl_planner.metrics import summarise
+from arl_planner.offline_recording import record_offline
 from arl_planner.policy import resolve_policy
-from arl_planner.td3 import load_actor_only
 from arl_planner.topics import default_topics
-from arl_sim_bridge.stepper import Stepper
 
 TOPICS = default_topics()
-
-
-def _record_episodes(path: Path, episodes: int, *, scenario: str = "straight") -> list:
-    """Drive the shipped policy with the bridge's own stepping and write, per step, the messages
-    the bridge and planner publish, as the recorder would; return the episode records."""
-    actor, _ = load_actor_only(resolve_policy("default"),
-                               expected_layout_hash=default_layout().layout_hash)
-    sim = Stepper(scenario, seed=3)
-    bag = BagWriter(path)
-    for key in (*ros_io.FrameMessages.__dataclass_fields__, "cmd", "episode_step",
-                "episode_outcome", "road_markers"):
-        bag.add_topic(TOPICS.topics[key].name, TOPICS.topics[key].type, [TOPICS.topics[key].qos])
-    t = 0
-
-    def write(key: str, msg) -> None:
-        nonlocal t
-        t += 1000
-        bag.write(TOPICS.topics[key].name, t, serialize_message(msg))
-
-    def write_frame(frame) -> np.ndarray:
-        msgs = ros_io.frame_messages(frame)
-        for key in ros_io.FrameMessages.__dataclass_fields__:
-            write(key, getattr(msgs, key))
-        return build_observation(ros_io.frame_from_messages(msgs), default_layout())
-
-    records = []
-    frame = sim.frame
-    write("road_markers", ros_io.road_markers(sim.env.world, frame.stamp_ns))
-    obs = write_frame(frame)
-    steering, speed = [], []
-    while sim.episodes < episodes:
-        action = np.clip(actor.act(obs), -1, 1)
-        write("cmd", ros_io.joy_message(action, frame.stamp_ns))
-        report = sim.step(action.astype(np.float64))
-        obs = write_frame(report.frame)
-        write("episode_step", ros_io.diagnostic_array("episode_step", report.step,
-                                                      report.frame.stamp_ns))
-        if report.step["step"] % 20 == 0:
-            bag.flush()  # the recorder ends a chunk every flush_period
-        steering.append(report.step["steering"])
-        speed.append(report.step["speed"])
-        if report.outcome:
-            o = report.outcome
-            write("episode_outcome", ros_io.diagnostic_array("episode_outcome", o,
-                                                             report.frame.stamp_ns))
-            records.append(EpisodeRecord(o["outcome"], o["reward"], o["route_completion"],
-                                         np.array(steering), np.array(speed),
-                                         map_seed=o["map_seed"]))
-            steering, speed = [], []
-            if sim.episodes < episodes:
-                frame = sim.reset()
-                write("road_markers", ros_io.road_markers(sim.env.world, frame.stamp_ns))
-                obs = write_frame(frame)
-        else:
-            frame = report.frame
-    bag.close()
-    return records
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
     path = tmp_path_factory.mktemp("bags") / "run"
-    return path, _record_episodes(path, 2)
+    return path, record_offline(path, 2, scenario="straight", seed=3)
 
 
 def test_bag_is_rosbag2_mcap_v9_with_qos_and_type_hashes(recorded) -> None:
@@ -142,7 +82,7 @@ def test_transitions_from_a_bag_chain_observations(recorded) -> None:
 
 
 def test_a_truncated_bag_is_read_up_to_the_damage(recorded, tmp_path: Path) -> None:
-    path, records = recorded
+    path, _ = recorded
     cut = tmp_path / "cut"
     cut.mkdir()
     data = (path / "run.mcap").read_bytes()
