@@ -28,6 +28,7 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
             not in the bag.
     """
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.signals import SignalHandlerOptions
 
     from arl_planner import ros_io
@@ -55,7 +56,8 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                 echo(f"skipping {topic}: {exc}")
                 publishers[topic] = None
                 return None
-            qos = ros_io.qos_profile(known[topic].qos) if topic in known else 10
+            qos = (ros_io.qos_profile(known[topic].qos, min_depth=ros_io.BURST_DEPTH)
+                   if topic in known else ros_io.BURST_DEPTH)
             publishers[topic] = node.create_publisher(msg_class, topic, qos)
         return publishers[topic]
 
@@ -78,6 +80,9 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                 time.sleep(delay)
             publishers[topic].publish(raw)
             sent[topic] = sent.get(topic, 0) + 1
+        for pub in publishers.values():  # reliable subscribers get the last messages too
+            if pub is not None:
+                pub.wait_for_all_acked(Duration(seconds=2.0))
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)

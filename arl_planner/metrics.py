@@ -140,6 +140,13 @@ class EpisodeBuilder:
         return records
 
     @property
+    def complete(self) -> bool:
+        """Whether every episode with an outcome has all its step reports (they travel on
+        another topic, so the last one may arrive after the outcome)."""
+        return all(len(self._steps.get(episode, {})) >= int(values["steps"])
+                   for episode, values in self._outcomes.items())
+
+    @property
     def finished(self) -> list[int]:
         """Episodes that have an outcome, in the order of :meth:`records`."""
         return sorted(self._outcomes)

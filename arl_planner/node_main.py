@@ -7,31 +7,43 @@ from collections.abc import Callable
 
 import rclpy
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from arl_planner.config import ConfigError
 
 
+def _spin(_node: Node, executor: Executor) -> None:
+    executor.spin()
+
+
 def run_node(name: str, make: Callable[[], Node], args: list[str] | None = None,
-             spin: Callable[[Node], None] = rclpy.spin) -> None:
+             spin: Callable[[Node, Executor], None] = _spin, ros_signals: bool = True) -> None:
     """Create a node with ``make`` and spin it until shutdown.
 
     Args:
         name: Node name, for the error message.
         make: Builds the node (after ``rclpy.init``).
         args: ROS arguments.
-        spin: How to spin it (default ``rclpy.spin``).
+        spin: How to spin it on its executor, one ``SingleThreadedExecutor`` for the node's
+            lifetime (``rclpy.spin_once(node)`` adds and removes the node each call, so its
+            wait set is rebuilt every time); default ``executor.spin()``.
+        ros_signals: Whether rclpy handles SIGINT and SIGTERM (shutting the context down);
+            False for a node that installed its own handlers.
 
     Raises:
         SystemExit: With code 2 when a parameter or file is invalid, after logging why.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL if ros_signals
+               else SignalHandlerOptions.NO)
     node = None
     code = 0
     try:
         node = make()
-        spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:

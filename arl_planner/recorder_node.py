@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import signal
 import time
-from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 
 from arl_planner import ros_io
@@ -26,8 +26,6 @@ from arl_planner.node_main import run_node
 from arl_planner.topics import QosSpec, default_topics
 
 NODE_NAME = "arl_recorder"
-READER_DEPTH = 1000
-"""History of each recorder subscription: a slow moment of the recorder must not drop messages."""
 DRAIN_QUIET = 0.3
 DRAIN_TIMEOUT = 5.0
 """After a stop signal: write arriving messages until none came for DRAIN_QUIET s (at most
@@ -82,8 +80,7 @@ class Recorder(Node):
             write(topic, clock.now().nanoseconds, raw)
 
         self.create_subscription(ros_io.message_type(msgtype), topic, on_message,
-                                 ros_io.qos_profile(replace(qos, depth=max(qos.depth,
-                                                                           READER_DEPTH))),
+                                 ros_io.qos_profile(qos, min_depth=ros_io.BURST_DEPTH),
                                  raw=True)
 
     def _discover(self) -> None:
@@ -108,15 +105,8 @@ class Recorder(Node):
         super().destroy_node()
 
 
-def _record_until_signal(node: Recorder, executor: Executor | None = None) -> None:
-    # SIGINT / SIGTERM only set a flag, so that the messages DDS has already delivered (and
-    # acknowledged) to our subscriptions are written before the bag closes.
-    stop: list[int] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda num, _frame: stop.append(num))
-    if executor is None:
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
+def _drain_after(stop: list[int], node: Recorder, executor: Executor) -> None:
+    """Spin until a signal is in ``stop``, then until the delivered messages are written."""
     while not stop and rclpy.ok():
         executor.spin_once(timeout_sec=0.1)
     assert node.bag is not None
@@ -130,7 +120,13 @@ def _record_until_signal(node: Recorder, executor: Executor | None = None) -> No
 
 def main(args: list[str] | None = None) -> None:
     """Record until SIGINT or SIGTERM, then write what has arrived and close the bag."""
-    run_node(NODE_NAME, Recorder, args, spin=_record_until_signal)
+    # SIGINT / SIGTERM only set a flag, from before the first subscription on: the messages
+    # DDS has already delivered (and acknowledged) to our subscriptions are written before
+    # the bag closes, even when the signal comes while the node is still starting.
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda num, _frame: stop.append(num))
+    run_node(NODE_NAME, Recorder, args, spin=partial(_drain_after, stop), ros_signals=False)
 
 
 if __name__ == "__main__":

@@ -35,10 +35,16 @@ BASE_FRAME = "base_link"
 _NUDGES = (0, 1, -1, 2, -2, 3, -3, 4, -4)
 
 
-def qos_profile(spec: QosSpec) -> QoSProfile:
-    """The rclpy QoS profile of a :class:`~arl_planner.topics.QosSpec`."""
+BURST_DEPTH = 1000
+"""History depth of endpoints that must not drop a burst: the recorder's readers, the bag
+player's writers (a recorded burst is replayed as one)."""
+
+
+def qos_profile(spec: QosSpec, min_depth: int = 1) -> QoSProfile:
+    """The rclpy QoS profile of a :class:`~arl_planner.topics.QosSpec`, with a history of at
+    least ``min_depth``."""
     return QoSProfile(
-        depth=spec.depth,
+        depth=max(spec.depth, min_depth),
         reliability={"reliable": ReliabilityPolicy.RELIABLE,
                      "best_effort": ReliabilityPolicy.BEST_EFFORT}[spec.reliability],
         durability={"volatile": DurabilityPolicy.VOLATILE,

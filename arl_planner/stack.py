@@ -164,16 +164,18 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
     node = rclpy.create_node("arl_stack", context=context)
     spec = default_topics().episode_outcome
 
+    episodes = EpisodeBuilder()  # the live metrics, computed as arl bag eval computes them
+
     def on_outcome(msg: DiagnosticArray) -> None:
         values = ros_io.diagnostic_values(msg)
         outcomes.append(values)
+        episodes.outcome(values)
         echo(f"episode {values.get('episode')}: {values.get('outcome')}  reward "
              f"{float(values.get('reward', 'nan')):.2f}  steps {values.get('steps')}  "
              f"route {100 * float(values.get('route_completion', 'nan')):.1f} %")
 
     node.create_subscription(DiagnosticArray, spec.name, on_outcome,
                              ros_io.qos_profile(spec.qos))
-    episodes = EpisodeBuilder()  # the live metrics, computed as arl bag eval computes them
     step_spec = default_topics().episode_step
     steps: dict[str, float] = {"count": 0}  # the stepping rate, from the reports' arrivals
 
@@ -199,10 +201,12 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
             executor.spin_once(timeout_sec=0.1)
             if procs.exited():
                 break
-        # The bridge may exit right after its last outcome: give the message a moment to land.
+        # The bridge may exit right after its last outcome, and the last step report travels
+        # on another topic: give the messages a moment to land.
         grace = time.monotonic() + 2.0
-        while not stop_signal and len(outcomes) < options.episodes and time.monotonic() < grace:
-            executor.spin_once(timeout_sec=0.1)
+        while (not stop_signal and (len(outcomes) < options.episodes or not episodes.complete)
+               and time.monotonic() < grace):
+            executor.spin_once(timeout_sec=0.05)
         early = procs.exited()
         if stop_signal:
             procs.signal(stop_signal[0])
@@ -216,8 +220,6 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
             signal.signal(sig, handler)
     counts = Counter(o.get("outcome") for o in outcomes)
     rewards = [float(o["reward"]) for o in outcomes if "reward" in o]
-    for values in outcomes:
-        episodes.outcome(values)
     try:
         metrics: dict | str = summarise(episodes.records(), dt=episodes.dt or 0.1)
     except ValueError as exc:  # lost step reports: no metrics rather than wrong ones

@@ -14,6 +14,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.duration import Duration
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -76,7 +77,7 @@ class SimBridge(Node):
         self.mode = param("mode").value
         self.sim = Stepper(param("scenario").value, param("seed").value)
         self.topics = default_topics()
-        self.pubs = {key: self.create_publisher(_msg_type(spec.type), spec.name,
+        self.pubs = {key: self.create_publisher(ros_io.message_type(spec.type), spec.name,
                                                 ros_io.qos_profile(spec.qos))
                      for key, spec in self.topics.topics.items()
                      if key not in NOT_PUBLISHED}
@@ -207,20 +208,14 @@ class SimBridge(Node):
         return response
 
 
-def _msg_type(name: str) -> type:
-    package, _, cls = name.split("/")
-    module = __import__(f"{package}.msg", fromlist=[cls])
-    return getattr(module, cls)
-
-
-def _spin_until_done(node: SimBridge) -> None:
+def _spin_until_done(node: SimBridge, executor: Executor) -> None:
     while rclpy.ok() and not node.finished:
-        rclpy.spin_once(node, timeout_sec=0.1)
+        executor.spin_once(timeout_sec=0.1)
     if node.finished:  # the last outcome must reach its subscribers before we exit
         deadline = time.monotonic() + 3.0  # a listener still in discovery gets a moment
         while (node.pubs["episode_outcome"].get_subscription_count() == 0
                and time.monotonic() < deadline):
-            rclpy.spin_once(node, timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.05)
         for key in ("episode_step", "episode_outcome", "crash", "bridge_status"):
             node.pubs[key].wait_for_all_acked(Duration(seconds=2.0))
 

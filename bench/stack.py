@@ -1,13 +1,15 @@
 """Benchmark the ROS stack in lockstep against the in-process env, in the same run; prints JSON.
 
 Runs the bridge and the planner as separate processes on an isolated domain for a number of
-episodes and measures the stack's steps/s (from the step reports' arrival times) and the
-bridge's frame-published -> command-received latency (p50, p99). Then the same policy drives
-the same scenario and seed in-process (env.step + build_observation + actor) for as many
-steps. ROS overhead per step = 1 / stack rate - 1 / in-process rate.
+episodes and measures the stack's steps/s (from the step reports' arrival times), the bridge's
+frame-published -> command-received latency (p50, p99) and each node's CPU time per step (from
+``/proc``; on a shared machine it varies less than wall time). Then the same policy drives the
+same scenario and seed in-process (env.step + build_observation + actor) for as many steps.
+ROS overhead per step = 1 / stack rate - 1 / in-process rate.
 
 With ``--realtime-seconds N`` it also runs the stack in realtime mode for N seconds and reports
-whether it held 10 Hz: the step reports' mean rate and the intervals longer than 1.5 periods.
+whether it held 10 Hz: the mean rate, the periods between step reports (max, and the largest
+deviation from 100 ms) and the late steps (a period over 1.5 x 100 ms: a missed deadline).
 
     python bench/stack.py [--scenario straight] [--episodes 3] [--policy DIR]
                           [--realtime-seconds 180]
@@ -45,6 +47,16 @@ def _tiny_policy(directory: Path) -> Path:
     return directory
 
 
+REALTIME_PERIOD_S = 0.1  # the bridge's default rate, 10 Hz
+LATE_FACTOR = 1.5  # a period longer than this many periods missed its deadline
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (Linux ``/proc/<pid>/stat``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def stack_run(scenario: str, episodes: int, seed: int, policy: Path, timeout: float, *,
               realtime_s: float = 0.0) -> dict:
     """Run bridge + planner for ``episodes`` (or ``realtime_s`` s in realtime mode); return
@@ -76,24 +88,35 @@ def stack_run(scenario: str, episodes: int, seed: int, policy: Path, timeout: fl
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     procs = Processes(node_commands(options), env)
+    pids = {name: proc.pid for name, proc in procs.children.items()}
     try:
         deadline = time.monotonic() + (timeout if not realtime_s else 30.0)
-        if realtime_s:  # measure from the first step on, for realtime_s seconds
-            while not arrivals and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.1)
+        while not arrivals and time.monotonic() < deadline:  # measure from the first step on
+            executor.spin_once(timeout_sec=0.1)
+        cpu_start = {name: _cpu_seconds(pid) for name, pid in pids.items()}
+        first_steps = len(arrivals)
+        if realtime_s:
             deadline = time.monotonic() + realtime_s
         while (realtime_s or len(outcomes) < episodes) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
+        cpu = {name: _cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
+        cpu_steps = max(len(arrivals) - first_steps, 1)
     finally:
         procs.stop()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+    cpu_ms = {name: round(seconds * 1e3 / cpu_steps, 3) for name, seconds in cpu.items()}
     if realtime_s:
-        gaps = np.diff(arrivals)
+        periods = np.diff(arrivals)
+        late = int((periods > LATE_FACTOR * REALTIME_PERIOD_S).sum())
         return {"seconds": realtime_s, "steps": len(arrivals),
                 "steps_per_s": round((len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), 3),
-                "max_interval_ms": round(float(gaps.max()) * 1e3, 1),
-                "missed_deadlines": int((gaps > 0.15).sum())}
+                "period_ms_max": round(float(periods.max()) * 1e3, 1),
+                "period_jitter_ms_max": round(
+                    float(np.abs(periods - REALTIME_PERIOD_S).max()) * 1e3, 1),
+                "period_jitter_ms_p99": round(float(np.percentile(
+                    np.abs(periods - REALTIME_PERIOD_S), 99)) * 1e3, 1),
+                "late_steps": late, "held_10hz": late == 0, "cpu_ms_per_step": cpu_ms}
     if len(outcomes) < episodes:
         raise RuntimeError(f"stack finished {len(outcomes)} of {episodes} episodes in {timeout} s")
     # Rate from the first to the last step report; the first interval includes no start-up.
@@ -103,7 +126,7 @@ def stack_run(scenario: str, episodes: int, seed: int, policy: Path, timeout: fl
     return {"steps": steps, "steps_per_s": round(rate, 1),
             "latency_ms_p50": round(float(np.percentile(lat, 50)), 3),
             "latency_ms_p99": round(float(np.percentile(lat, 99)), 3),
-            "outcomes": [o["outcome"] for o in outcomes]}
+            "cpu_ms_per_step": cpu_ms, "outcomes": [o["outcome"] for o in outcomes]}
 
 
 def inprocess_run(scenario: str, steps: int, seed: int, policy: Path) -> dict:
@@ -129,7 +152,7 @@ def main() -> None:
     parser.add_argument("--policy", type=Path, help="checkpoint (default: untrained 400-300)")
     parser.add_argument("--timeout", type=float, default=300.0)
     parser.add_argument("--realtime-seconds", type=float, default=0.0,
-                        help="also run realtime mode this long (0: skip)")
+                        help="also run realtime mode this long, e.g. 180 (default 0: skip)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:

@@ -8,25 +8,37 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 
 from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:
-    """The bridge, planner and adapter nodes with msg_configs/params/*.yaml."""
+    """The recorder (``record:=false`` leaves it out), bridge, planner and adapter nodes with
+    msg_configs/params/*.yaml."""
     params = os.path.join(get_package_share_directory("arl_planner"), "msg_configs", "params")
     scenario = LaunchConfiguration("scenario")
     policy = LaunchConfiguration("policy")
     mode = LaunchConfiguration("mode")
+    record = LaunchConfiguration("record")
+    # Lockstep starts once the planner (and the recorder, when recording) has subscribed.
+    subscribers = PythonExpression(["2 if '", record, "'.lower() == 'true' else 1"])
     return LaunchDescription([
         DeclareLaunchArgument("scenario", default_value="s1", description="scenario name or path"),
         DeclareLaunchArgument("policy", default_value="default", description="checkpoint dir"),
         DeclareLaunchArgument("mode", default_value="lockstep", description="lockstep|realtime"),
+        DeclareLaunchArgument("record", default_value="true",
+                              description="record the run to bags/<run>/ (MCAP)"),
+        Node(package="arl_planner", executable="recorder_node", name="arl_recorder",
+             parameters=[os.path.join(params, "arl_recorder.yaml")], output="screen",
+             condition=IfCondition(record)),
         Node(package="arl_planner", executable="sim_bridge_node", name="sim_bridge",
              parameters=[os.path.join(params, "sim_bridge.yaml"),
-                         {"scenario": scenario, "mode": mode}], output="screen"),
+                         {"scenario": scenario, "mode": mode,
+                          "min_frame_subscribers": subscribers,
+                          "min_step_subscribers": subscribers}], output="screen"),
         Node(package="arl_planner", executable="planner_node", name="arl_planner",
              parameters=[os.path.join(params, "arl_planner.yaml"), {"policy": policy}],
              output="screen"),

@@ -62,8 +62,10 @@ def test_episode_builder_joins_reports_in_any_order():
 
     builder = EpisodeBuilder()
     builder.outcome(_outcome("0", 2, reward=repr(0.1 + 0.2)))  # the outcome may come first
+    assert not builder.complete
     for i, values in enumerate(reversed(_steps("0", [0.1, -0.2], [3.0, 3.5]))):
         builder.step(values, (2 - i) * 100_000_000)
+    assert builder.complete
     for values in _steps("1", [0.3], [1.0]):
         builder.step(values, 100_000_000)
     (record,) = builder.records()
@@ -78,5 +80,6 @@ def test_episode_builder_refuses_an_episode_with_lost_step_reports():
     builder = EpisodeBuilder()
     builder.step(_steps("0", [0.3], [1.0])[0], 100_000_000)
     builder.outcome(_outcome("0", 3))
+    assert not builder.complete
     with pytest.raises(ValueError, match="ended after 3 steps but 1 of its step reports"):
         builder.records()

@@ -44,14 +44,15 @@ class Probe:
         self.executor.add_node(self.node)
 
     def collect(self, key: str, msg_type: type) -> list:
-        """Subscribe to topic ``key`` of topics.yaml; received messages append to the list."""
-        from arl_planner.ros_io import qos_profile
+        """Subscribe to topic ``key`` of topics.yaml (with a deep history: a burst is not
+        dropped); received messages append to the list."""
+        from arl_planner.ros_io import BURST_DEPTH, qos_profile
         from arl_planner.topics import default_topics
 
         spec = default_topics().topics[key]
         received: list = []
         self.node.create_subscription(msg_type, spec.name, received.append,
-                                      qos_profile(spec.qos))
+                                      qos_profile(spec.qos, min_depth=BURST_DEPTH))
         return received
 
     def publisher(self, key: str, msg_type: type) -> Any:

@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+import json
+import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 
 from arl_planner import ros_io
 from arl_planner.bag import decode, iter_messages, open_bag
 from arl_planner.bag_eval import evaluate_bag
+from arl_planner.offline_recording import record_offline
 from arl_planner.stack import StackOptions, run_stack
 from arl_planner.topics import FRAME_TOPICS, default_topics
 
@@ -69,7 +75,7 @@ def test_sigterm_and_sigint_finalise_the_bag(probe, children, tmp_path: Path, si
     recorder.send_signal(sig)
     assert recorder.wait(10) == 0, children.log("recorder")
     scan = open_bag(tmp_path / "run")
-    assert scan.finalised
+    assert scan.finalised, children.log("recorder")
     steps = _reports(tmp_path / "run", TOPICS.episode_step.name)
     assert [s["step"] for s in steps] == [str(i + 1) for i in range(50)]
 
@@ -87,3 +93,25 @@ def test_after_kill_9_the_bag_is_readable_up_to_its_last_chunk(probe, children,
     assert len(_reports(bag, TOPICS.episode_step.name)) == 50
     list(iter_messages(scan))
     assert "cut short" in scan.stopped  # no summary, no footer: it says where it stopped
+
+
+def test_bag_play_republishes_the_recording(probe, tmp_path: Path) -> None:
+    records = record_offline(tmp_path / "run", 1, scenario="straight", seed=2)
+    steps = probe.collect("episode_step", DiagnosticArray)
+    odom = probe.collect("odom", Odometry)
+    play = subprocess.Popen([sys.executable, "-m", "arl_planner.cli", "bag", "play",
+                             str(tmp_path / "run"), "--rate", "50", "--delay", "2", "--topics",
+                             TOPICS.episode_step.name, TOPICS.odom.name],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=os.environ.copy())
+    probe.wait_for(lambda: play.poll() is not None, "arl bag play to finish", 120)  # spinning
+    out, err = play.communicate()
+    assert play.returncode == 0, err
+    summary = json.loads(out.splitlines()[-1])
+    assert summary["per_topic"] == {TOPICS.episode_step.name: records[0].steps,
+                                    TOPICS.odom.name: records[0].steps + 1}
+    probe.wait_for(lambda: len(steps) == records[0].steps,
+                   lambda: f"every replayed step report, got {len(steps)}", 10)
+    assert [ros_io.diagnostic_values(m)["step"] for m in steps] == [
+        str(i + 1) for i in range(records[0].steps)]
+    assert len(odom) == records[0].steps + 1
