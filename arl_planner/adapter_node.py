@@ -6,11 +6,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import time
 from collections import deque
+from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rcl_interfaces.srv import SetParameters
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -37,6 +40,11 @@ class Adapter(Node):
             read_only=True))
         self.declare_parameter("train_avg_reward", math.nan, ParameterDescriptor(
             description="threshold; NaN reads it from the policy's policy.json", read_only=True))
+        self.declare_parameter("call_timeout", 5.0, ParameterDescriptor(
+            description="seconds (wall clock) to wait for the planner's answer to a service "
+                        "call before the request is given up (0.5 to 120)", read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.5, to_value=120.0)]))
+        self.call_timeout = float(self.get_parameter("call_timeout").value)
         for f in dataclasses.fields(AdaptiveConfig):
             self.declare_parameter(f"adaptive.{f.name}", f.default, ParameterDescriptor(
                 description=f"AdaptiveConfig.{f.name}", read_only=True))
@@ -61,6 +69,10 @@ class Adapter(Node):
         self.queue: deque[tuple[int, TrainingRequest]] = deque()
         self.busy = False
         self.planner_training = False  # a request waits for the planner's running session
+        self._call: tuple[Future, float, int, TrainingRequest] | None = None
+        """The service call in flight: future, when it was made (monotonic s), its request."""
+        # Wall clock: with use_sim_time, sim time stops when the bridge or planner does.
+        self.create_timer(0.25, self._check_call, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.crashes = 0
         self.get_logger().info(f"threshold (training average reward) {self.module.average}")
 
@@ -121,11 +133,28 @@ class Adapter(Node):
             return
         self.busy = True
         param = Parameter("retrain.updates", Parameter.Type.INTEGER, request.updates)
-        future = self.set_params.call_async(SetParameters.Request(
-            parameters=[param.to_parameter_msg()]))
-        future.add_done_callback(lambda f: self._on_params_set(f, stamp, request))
+        self._watch(self.set_params.call_async(SetParameters.Request(
+            parameters=[param.to_parameter_msg()])), stamp, request, self._on_params_set)
+
+    def _watch(self, future: Future, stamp: int, request: TrainingRequest,
+               done: Callable[[Future, int, TrainingRequest], None]) -> None:
+        self._call = (future, time.monotonic(), stamp, request)
+        future.add_done_callback(lambda f: None if f.cancelled() else done(f, stamp, request))
+
+    def _check_call(self) -> None:
+        if self._call is None or time.monotonic() - self._call[1] < self.call_timeout:
+            return
+        future, _, stamp, request = self._call
+        self._call = None
+        future.cancel()
+        self.busy = False
+        self._decide(stamp, {"rule": request.rule, "updates": request.updates},
+                     f"service call timed out after {self.call_timeout} s: the planner does "
+                     "not answer")
+        self._next()
 
     def _failed(self, future: Future, stamp: int, request: TrainingRequest) -> bool:
+        self._call = None
         if future.exception() is None and future.result() is not None:
             return False
         self.busy = False
@@ -144,8 +173,8 @@ class Adapter(Node):
                          "planner refused retrain.updates")
             self._next()
             return
-        self.retrain.call_async(Trigger.Request()).add_done_callback(
-            lambda f: self._on_retrained(f, stamp, request))
+        self._watch(self.retrain.call_async(Trigger.Request()), stamp, request,
+                    self._on_retrained)
 
     def _on_retrained(self, future: Future, stamp: int, request: TrainingRequest) -> None:
         if self._failed(future, stamp, request):

@@ -5,6 +5,7 @@ arl_adapter:
     use_sim_time: true
     policy: default           # its policy.json train_avg_reward is the threshold ...
     train_avg_reward: .nan    # ... unless this is a finite number
+    call_timeout: 5.0         # s (wall clock) to wait for the planner's answer to a call
     adaptive.significant_drop_fraction: 0.2
     adaptive.significant_drop_updates: 10
     adaptive.subtle_drop_fraction: 0.7

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 
@@ -243,6 +244,28 @@ def test_killing_the_planner_in_realtime_gives_a_safe_stop(probe, children, chec
     seen = len(applied)
     probe.wait_for(lambda: len(applied) > seen + 5 and list(applied[-1].axes) == [0.0, -1.0],
                    "the safe stop applied in realtime", 10)
+
+
+def test_adapter_gives_up_on_a_planner_that_does_not_answer(probe, children,
+                                                            checkpoint) -> None:
+    decisions = probe.collect("adapter_decisions", DiagnosticArray)
+    status = probe.collect("planner_status", DiagnosticArray)
+    planner = children.start("planner", PLANNER, policy=checkpoint)
+    children.start("adapter", ADAPTER, policy=checkpoint, train_avg_reward=1000.0,
+                   call_timeout=1.0)
+    outcome = probe.publisher("episode_outcome", DiagnosticArray)
+    probe.wait_for(lambda: status and outcome.get_subscription_count() > 0,
+                   "the planner's status and the adapter's subscription", 60)
+    planner.send_signal(signal.SIGSTOP)  # its services stay discovered but never answer
+    try:
+        outcome.publish(ros_io.diagnostic_array("episode_outcome", {
+            "episode": 0, "outcome": "crash_vehicle", "reward": -50.0, "steps": 20}, 1))
+        probe.wait_for(lambda: any("timed out" in d["message"] for d in _values(decisions)),
+                       lambda: f"the adapter giving up, decisions {_values(decisions)}", 20)
+    finally:
+        planner.send_signal(signal.SIGCONT)
+    (gave_up,) = [d for d in _values(decisions) if "timed out" in d["message"]]
+    assert gave_up["rule"] and "after 1.0 s" in gave_up["message"]
 
 
 def test_bridge_refuses_a_bad_parameter_at_start(children) -> None:
