@@ -149,12 +149,14 @@ def main() -> None:
     parser.add_argument("--scenario", default="straight")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--policy", type=Path, help="checkpoint (default: untrained 400-300)")
+    parser.add_argument("--policy", type=Path,
+                        help="checkpoint (default: a 400-300 actor initialised from --seed)")
     parser.add_argument("--timeout", type=float, default=300.0)
     parser.add_argument("--realtime-seconds", type=float, default=0.0,
                         help="also run realtime mode this long, e.g. 180 (default 0: skip)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
     with tempfile.TemporaryDirectory() as tmp:
         policy = args.policy or _tiny_policy(Path(tmp) / "policy")
         stack = stack_run(args.scenario, args.episodes, args.seed, policy, args.timeout)
