@@ -74,13 +74,17 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
         key = key_of.get(topic)
         if key is None:
             continue
-        msg = decode(rec.scan.types[topic], raw)
+        if key in ros_io.WIRE_KEYS and rec.scan.types[topic] == "nav_msgs/msg/Path":
+            msg = bytes(raw)  # ros_io.frame_from_messages reads it without message objects
+        else:
+            msg = decode(rec.scan.types[topic], raw)
         if msg is None:
             continue
         if key in FRAME_TOPICS and frames:
-            parts = assembler.add(key, ros_io.from_time(msg.header.stamp), msg)
+            stamp = ros_io.stamp_of(msg)
+            parts = assembler.add(key, stamp, msg)
             if parts is not None:
-                rec.frames[ros_io.from_time(msg.header.stamp)] = ros_io.FrameMessages(**parts)
+                rec.frames[stamp] = ros_io.FrameMessages(**parts)
         if key == "episode_step":
             stamp, values = ros_io.from_time(msg.header.stamp), ros_io.diagnostic_values(msg)
             rec.steps.append((stamp, values))

@@ -53,7 +53,8 @@ def _record(path: Path, episodes: int, scenario: str, seed: int, policy: str,
     clock = iter(range(1000, 2**62, 1000))
 
     def write(key: str, msg: object) -> None:
-        bag.write(topics[key].name, next(clock), serialize_message(msg))
+        raw = msg if isinstance(msg, bytes) else serialize_message(msg)
+        bag.write(topics[key].name, next(clock), raw)
 
     def write_frame(frame: object) -> np.ndarray:
         msgs = ros_io.frame_messages(frame)

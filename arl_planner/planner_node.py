@@ -92,7 +92,8 @@ class Planner(Node):
         ) if self.get_parameter("publish_observation").value else None
         for key in FRAME_TOPICS:
             self.create_subscription(MSG_TYPES[key], self.topics.topics[key].name,
-                                     lambda msg, key=key: self._on_part(key, msg), qos[key])
+                                     lambda msg, key=key: self._on_part(key, msg), qos[key],
+                                     raw=key in ros_io.WIRE_KEYS)
         self.create_subscription(DiagnosticArray, self.topics.episode_step.name, self._on_step,
                                  qos["episode_step"])
         self.create_service(Trigger, "~/retrain", self._on_retrain)
@@ -147,7 +148,11 @@ class Planner(Node):
         self.cmd_pub.publish(ros_io.joy_message(SAFE_COMMAND, stamp_ns))
 
     def _on_part(self, key: str, msg: object) -> None:
-        stamp = ros_io.from_time(msg.header.stamp)
+        try:
+            stamp = ros_io.stamp_of(msg)
+        except ValueError as exc:  # no stamp: no frame to answer; the watchdog covers it
+            self.get_logger().warning(f"dropped a malformed {key} message: {exc}")
+            return
         parts = self.assembler.add(key, stamp, msg)
         if parts is None:
             return

@@ -22,11 +22,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Joy, LaserScan
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from arl_planner import frame as plain
+from arl_planner import path_wire
 from arl_planner.observation import ObservationError
 from arl_planner.topics import QosSpec
 
@@ -136,16 +138,33 @@ def _pose_xyyaw(pose: Pose) -> tuple[float, float, float]:
     return pose.position.x, pose.position.y, quaternion_yaw(pose.orientation)
 
 
+WIRE_KEYS = ("centerline", "checkpoints")
+"""Frame parts that travel as serialised bytes (:mod:`arl_planner.path_wire`): published with
+``publish(bytes)``, subscribed with ``raw=True``."""
+
+
 @dataclass
 class FrameMessages:
-    """The six messages of one frame, all stamped with the frame's stamp."""
+    """The six messages of one frame, all stamped with the frame's stamp. The two Paths are
+    serialised bytes when built here or received raw, or Path messages from anywhere else."""
 
     odom: Odometry
     lidar: LaserScan
     side: LaserScan
-    centerline: Path
-    checkpoints: Path
+    centerline: Path | bytes
+    checkpoints: Path | bytes
     cmd_applied: Joy
+
+
+def stamp_of(msg: Any) -> int:
+    """The header stamp [ns] of a message, or of a serialised stamped message (bytes).
+
+    Raises:
+        ValueError: If bytes are not a little-endian CDR message with a header.
+    """
+    if isinstance(msg, bytes):
+        return path_wire.stamp_ns(msg)
+    return from_time(msg.header.stamp)
 
 
 def scan_message(scan: plain.Scan, stamp_ns: int, frame_id: str = BASE_FRAME) -> LaserScan:
@@ -158,6 +177,16 @@ def scan_message(scan: plain.Scan, stamp_ns: int, frame_id: str = BASE_FRAME) ->
                      angle_max=float(f32(angle_max)),
                      angle_increment=float(f32(scan.angle_increment)), range_min=0.0,
                      range_max=float(f32(scan.range_max)), ranges=ranges.tolist())
+
+
+def path_bytes(poses: np.ndarray, stamp_ns: int) -> bytes:
+    """The serialised nav_msgs/Path of (N, 3) ``x, y, yaw`` poses in ``map``: the bytes
+    ``serialize_message(path_message(poses, stamp_ns))`` gives (with zero padding), built
+    without message objects."""
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    quats = [yaw_quaternion(yaw) for yaw in poses[:, 2].tolist()]
+    zw = np.array([(q.z, q.w) for q in quats], dtype=float).reshape(-1, 2)
+    return path_wire.encode_path(np.column_stack([poses[:, :2], zw]), stamp_ns, MAP_FRAME)
 
 
 def path_message(poses: np.ndarray, stamp_ns: int) -> Path:
@@ -182,8 +211,8 @@ def frame_messages(frame: plain.Frame) -> FrameMessages:
     msg.twist.twist.angular.z = float(odom.yaw_rate)
     return FrameMessages(odom=msg, lidar=scan_message(frame.lidar, stamp),
                          side=scan_message(frame.side, stamp),
-                         centerline=path_message(frame.centerline, stamp),
-                         checkpoints=path_message(frame.checkpoints, stamp),
+                         centerline=path_bytes(frame.centerline, stamp),
+                         checkpoints=path_bytes(frame.checkpoints, stamp),
                          cmd_applied=joy_message(frame.cmd_applied, stamp))
 
 
@@ -199,7 +228,15 @@ def _scan(msg: LaserScan) -> plain.Scan:
                       ranges=np.asarray(msg.ranges, dtype=np.float32).astype(float))
 
 
-def _path(msg: Path) -> np.ndarray:
+def _path(msg: Path | bytes) -> np.ndarray:
+    if isinstance(msg, bytes):
+        decoded = path_wire.decode_path(msg)
+        if decoded is not None:
+            return decoded[1]
+        try:  # a layout the fast reader does not take (frame ids of several lengths)
+            msg = deserialize_message(msg, Path)
+        except RuntimeError as exc:  # rclpy's RMWError for malformed CDR
+            raise ObservationError(f"a Path of {len(msg)} bytes cannot be read: {exc}") from exc
     return np.array([_pose_xyyaw(p.pose) for p in msg.poses], dtype=float).reshape(-1, 3)
 
 
@@ -209,8 +246,11 @@ def frame_from_messages(msgs: FrameMessages) -> plain.Frame:
     Raises:
         ObservationError: If the messages do not share one stamp.
     """
-    stamps = {name: from_time(getattr(msgs, name).header.stamp)
-              for name in ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")}
+    try:
+        stamps = {name: stamp_of(getattr(msgs, name)) for name in
+                  ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")}
+    except ValueError as exc:
+        raise ObservationError(str(exc)) from exc
     if len(set(stamps.values())) != 1:
         raise ObservationError(f"frame messages carry different stamps {stamps}, expected one")
     x, y, yaw = _pose_xyyaw(msgs.odom.pose.pose)

@@ -174,8 +174,9 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
              f"{float(values.get('reward', 'nan')):.2f}  steps {values.get('steps')}  "
              f"route {100 * float(values.get('route_completion', 'nan')):.1f} %")
 
+    # Deep histories: a moment's stall of this process must not cost a report.
     node.create_subscription(DiagnosticArray, spec.name, on_outcome,
-                             ros_io.qos_profile(spec.qos))
+                             ros_io.qos_profile(spec.qos, min_depth=ros_io.BURST_DEPTH))
     step_spec = default_topics().episode_step
     steps: dict[str, float] = {"count": 0}  # the stepping rate, from the reports' arrivals
 
@@ -186,7 +187,7 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
         steps["count"] += 1
 
     node.create_subscription(DiagnosticArray, step_spec.name, on_step,
-                             ros_io.qos_profile(step_spec.qos))
+                             ros_io.qos_profile(step_spec.qos, min_depth=ros_io.BURST_DEPTH))
     procs = Processes([], env, log_dir)
     commands = node_commands(options)
     try:

@@ -15,6 +15,7 @@ from arl_planner.ros_io import (
     qos_profile,
     quaternion_yaw,
     road_markers,
+    stamp_of,
     to_time,
     traffic_markers,
     yaw_quaternion,
@@ -73,7 +74,7 @@ def test_frame_round_trip_is_exact(scenario: str) -> None:
 def test_messages_share_one_stamp_and_mismatch_is_refused() -> None:
     frame = _frames("straight", 3)[-1]
     msgs = frame_messages(frame)
-    stamps = {from_time(m.header.stamp) for m in vars(msgs).values()}
+    stamps = {stamp_of(m) for m in vars(msgs).values()}
     assert stamps == {frame.stamp_ns}
     msgs.lidar.header.stamp = to_time(frame.stamp_ns + 1)
     with pytest.raises(ObservationError, match="different stamps"):

@@ -6,6 +6,7 @@ import json
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -40,14 +41,15 @@ def test_full_stack_runs_lockstep_episodes_and_the_adapter_retrains(probe, child
     children.start("planner", PLANNER, policy=checkpoint)
     # A threshold no untrained policy reaches: the first episode is a failure on purpose.
     children.start("adapter", ADAPTER, policy=checkpoint, train_avg_reward=1000.0)
-    bridge = children.start("bridge", BRIDGE, scenario="straight", episode_limit=2, seed=1)
+    # Lockstep starts once the planner's and this probe's step subscriptions have matched.
+    bridge = children.start("bridge", BRIDGE, scenario="straight", episode_limit=2, seed=1,
+                            min_step_subscribers=2)
     probe.wait_for(lambda: len(outcomes) >= 2, "two episode outcomes", 60)
     results = _values(outcomes)
     assert [r["episode"] for r in results] == ["0", "1"]
     assert all(r["outcome"] in ("success", "crash_vehicle", "crash_object", "out_of_road",
                                 "timeout") for r in results)
-    # Episode 1: the probe may match the bridge's publishers only during episode 0. The last
-    # step and the outcome travel on different topics, so either may be taken first.
+    # The last step and the outcome travel on different topics, so either may be taken first.
     probe.wait_for(lambda: any(v["episode"] == "1" and v["step"] == results[1]["steps"]
                                for v in _values(steps)),
                    lambda: f"the last step of episode 1, {results[1]}: got "
@@ -145,10 +147,12 @@ def test_arl_stack_runs_episodes_and_stops_cleanly(checkpoint, ros_domain, tmp_p
     result = subprocess.run(
         [sys.executable, "-m", "arl_planner.cli", "stack", "--scenario", "straight", "--policy",
          str(checkpoint), "--episodes", "2", "--domain-id", str(ros_domain), "--log-dir",
-         str(tmp_path)], capture_output=True, text=True, timeout=90)
+         str(tmp_path), "--bag-dir", str(tmp_path)], capture_output=True, text=True, timeout=90)
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["episodes"] == 2 and sum(summary["outcomes"].values()) == 2
+    assert summary["metrics"]["episodes"] == 2, summary["metrics"]  # no step report lost
+    assert Path(summary["bag"]).parent == tmp_path
     assert set(summary["exit_codes"].values()) == {0}, summary
     assert result.stdout.count("episode ") == 2
 
