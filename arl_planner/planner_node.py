@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -17,8 +18,16 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import (
+    LifecycleNode,
+    LifecyclePublisher,
+    LifecycleState,
+    TransitionCallbackReturn,
+)
 from rclpy.parameter import Parameter
+from rclpy.service import Service
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 from sensor_msgs.msg import Joy, LaserScan
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, MultiArrayLayout
 from std_srvs.srv import Trigger
@@ -44,8 +53,9 @@ def _int_range(text: str, lo: int, hi: int, read_only: bool = False) -> Paramete
 NODE_NAME = "arl_planner"
 
 
-class Planner(Node):
-    """The TD3 planner (see docs/architecture.md, "ROS nodes")."""
+class Planner(LifecycleNode):
+    """The TD3 planner, a lifecycle node (see docs/architecture.md, "ROS nodes"): configure
+    loads the policy, activate starts answering frames; ``autostart`` does both at start."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
@@ -69,12 +79,29 @@ class Planner(Node):
         self.declare_parameter("publish_observation", False, ParameterDescriptor(
             description="debug: publish each observation on /arl/planner/observation",
             read_only=True))
+        self.declare_parameter("autostart", True, ParameterDescriptor(
+            description="configure and activate at start; false: wait for a lifecycle manager "
+                        "(~/change_state)", read_only=True))
         torch.set_num_threads(1)  # inference of one state; the learner shares the cores
+        self.topics = default_topics()
+        self.layout = default_layout()
+        self.learner: OnlineLearner | None = None
         self.actor_only: Actor | None = None
         self.no_learning = ""
-        self.topics = default_topics()
+        self.refusal: str | None = None
+        self.active = False
+        self._entities: list[Any] = []  # what on_configure creates and on_cleanup destroys
+        if self.get_parameter("autostart").value:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    # --- lifecycle ------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the policy; create the publishers (silent until active), subscriptions,
+        ``~/retrain`` and the timers."""
+        self.no_learning = ""
         self.learner, self.refusal = self._load(self.get_parameter("policy").value)
-        self.layout = default_layout()
         self.assembler = FrameAssembler(FRAME_TOPICS)
         self.collector = TransitionCollector()
         self.frames = self.safe_commands = 0
@@ -84,23 +111,61 @@ class Planner(Node):
         self._watchdog_fired = False
         self._logged_at = 0.0
         qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
-        self.cmd_pub = self.create_publisher(Joy, self.topics.cmd.name, qos["cmd"])
-        self.status_pub = self.create_publisher(DiagnosticArray, self.topics.planner_status.name,
-                                                qos["planner_status"])
-        self.obs_pub = self.create_publisher(
+        self.cmd_pub = self.create_lifecycle_publisher(Joy, self.topics.cmd.name, qos["cmd"])
+        self.status_pub = self.create_lifecycle_publisher(
+            DiagnosticArray, self.topics.planner_status.name, qos["planner_status"])
+        self.obs_pub = self.create_lifecycle_publisher(
             Float32MultiArray, self.topics.planner_observation.name, qos["planner_observation"]
         ) if self.get_parameter("publish_observation").value else None
+        entities = [self.cmd_pub, self.status_pub, *([self.obs_pub] if self.obs_pub else [])]
         for key in FRAME_TOPICS:
-            self.create_subscription(MSG_TYPES[key], self.topics.topics[key].name,
-                                     lambda msg, key=key: self._on_part(key, msg), qos[key],
-                                     raw=key in ros_io.WIRE_KEYS)
-        self.create_subscription(DiagnosticArray, self.topics.episode_step.name, self._on_step,
-                                 qos["episode_step"])
-        self.create_service(Trigger, "~/retrain", self._on_retrain)
+            entities.append(self.create_subscription(
+                MSG_TYPES[key], self.topics.topics[key].name,
+                lambda msg, key=key: self._on_part(key, msg), qos[key],
+                raw=key in ros_io.WIRE_KEYS))
+        entities.append(self.create_subscription(
+            DiagnosticArray, self.topics.episode_step.name, self._on_step, qos["episode_step"]))
+        entities.append(self.create_service(Trigger, "~/retrain", self._on_retrain))
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # must tick while sim time stalls
-        self.create_timer(0.1, self._on_watchdog, clock=steady)
-        self.create_timer(1.0, self._publish_status, clock=steady)
+        entities.append(self.create_timer(0.1, self._on_watchdog, clock=steady))
+        entities.append(self.create_timer(1.0, self._publish_status, clock=steady))
+        self._entities = entities
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Start answering frames and publishing."""
+        result = super().on_activate(state)  # enables the lifecycle publishers
+        self.active, self._last_frame_at = True, time.monotonic()
         self._publish_status()
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop answering frames (a lockstep bridge then reports timeouts)."""
+        self.active = False
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Drop the policy and what on_configure created (refused during a session)."""
+        if self.learner is not None and self.learner.state == "training":
+            self.get_logger().error("cleanup refused: a training session is running")
+            return TransitionCallbackReturn.FAILURE
+        self._destroy_entities()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Leave whatever state for finalized."""
+        self.active = False
+        self._destroy_entities()
+        return super().on_shutdown(state)
+
+    def _destroy_entities(self) -> None:
+        destroy = {LifecyclePublisher: self.destroy_lifecycle_publisher,
+                   Subscription: self.destroy_subscription, Service: self.destroy_service,
+                   Timer: self.destroy_timer}
+        for entity in self._entities:
+            next(f for kind, f in destroy.items() if isinstance(entity, kind))(entity)
+        self._entities = []
+        self.learner = self.actor_only = None
 
     def _load(self, policy: str) -> tuple[OnlineLearner | None, str | None]:
         layout_hash = default_layout().layout_hash
@@ -148,6 +213,8 @@ class Planner(Node):
         self.cmd_pub.publish(ros_io.joy_message(SAFE_COMMAND, stamp_ns))
 
     def _on_part(self, key: str, msg: object) -> None:
+        if not self.active:
+            return
         try:
             stamp = ros_io.stamp_of(msg)
         except ValueError as exc:  # no stamp: no frame to answer; the watchdog covers it
@@ -178,6 +245,8 @@ class Planner(Node):
         self._learn(self.collector.observation(stamp, obs, frame.cmd_applied))
 
     def _on_step(self, msg: DiagnosticArray) -> None:
+        if not self.active:
+            return
         self._learn(self.collector.step(ros_io.from_time(msg.header.stamp),
                                         ros_io.diagnostic_values(msg)))
 
@@ -186,6 +255,8 @@ class Planner(Node):
             self.learner.add(transition)
 
     def _on_watchdog(self) -> None:
+        if not self.active:
+            return
         timeout = self.get_parameter("watchdog_timeout").value
         pending = self.assembler.newest_incomplete()
         if self._watchdog_fired or time.monotonic() - self._last_frame_at < timeout:

@@ -9,3 +9,4 @@ arl_planner:
     watchdog_timeout: 0.5     # [s] without a complete frame -> safe command
     save_after_retrain: false
     save_dir: runs/planner
+    autostart: true           # configure + activate at start; false: wait for ~/change_state

@@ -6,6 +6,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -216,6 +217,56 @@ def test_garbage_inputs_give_safe_commands_and_the_planner_survives(probe, child
     assert planner.poll() is None, children.log("planner")
     log = children.log("planner")
     assert "non-finite" in log and "shape" in log and "missing ['centerline']" in log, log
+
+
+def test_planner_lifecycle_answers_frames_only_when_active(probe, children, checkpoint) -> None:
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    types = {"odom": Odometry, "lidar": LaserScan, "side": LaserScan, "centerline": PathMsg,
+             "checkpoints": PathMsg, "cmd_applied": Joy}
+    pubs = {k: probe.publisher(k, types[k]) for k in FRAME_TOPICS}
+    cmds = probe.collect("cmd", Joy)
+    status = probe.collect("planner_status", DiagnosticArray)
+    children.start("planner", PLANNER, policy=checkpoint, autostart=False)
+    get_state = probe.node.create_client(GetState, "/arl_planner/get_state")
+    change = probe.node.create_client(ChangeState, "/arl_planner/change_state")
+
+    def call(client, request):
+        future = client.call_async(request)
+        probe.wait_for(future.done, f"an answer from {client.srv_name}", 20)
+        return future.result()
+
+    def state() -> str:
+        return call(get_state, GetState.Request()).current_state.label
+
+    def transition(transition_id: int) -> bool:
+        return call(change, ChangeState.Request(transition=Transition(id=transition_id))).success
+
+    def answered(stamp: int, seconds: float) -> bool:
+        msgs = _frame_messages(stamp)
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:  # resent until the command publisher has matched
+            for key in FRAME_TOPICS:
+                pubs[key].publish(getattr(msgs, key))
+            until = time.monotonic() + 0.3
+            while time.monotonic() < until:
+                probe.executor.spin_once(timeout_sec=0.05)
+            if any(ros_io.from_time(c.header.stamp) == stamp for c in cmds):
+                return True
+        return False
+
+    probe.wait_for(lambda: get_state.service_is_ready() and change.service_is_ready(),
+                   "the planner's lifecycle services", 30)
+    assert state() == "unconfigured" and not answered(1_000_000_000, 1.0) and not status
+    assert transition(Transition.TRANSITION_CONFIGURE) and state() == "inactive"
+    assert not answered(2_000_000_000, 1.0)
+    assert transition(Transition.TRANSITION_ACTIVATE) and state() == "active"
+    assert answered(3_000_000_000, 15.0)
+    probe.wait_for(lambda: status, "the status once active", 10)
+    assert transition(Transition.TRANSITION_DEACTIVATE) and state() == "inactive"
+    assert not answered(4_000_000_000, 1.0)
+    assert transition(Transition.TRANSITION_CLEANUP) and state() == "unconfigured"
 
 
 def test_killing_the_planner_in_lockstep_gives_a_timeout_report(probe, children,
