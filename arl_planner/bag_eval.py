@@ -70,7 +70,7 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
     key_of = {topics[k].name: k for k in wanted}
     rec = Recording(open_bag(path))
     assembler = FrameAssembler(FRAME_TOPICS, keep=10_000)
-    for topic, _, raw in iter_messages(rec.scan):
+    for topic, log_ns, raw in iter_messages(rec.scan):
         key = key_of.get(topic)
         if key is None:
             continue
@@ -81,7 +81,11 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
         if msg is None:
             continue
         if key in FRAME_TOPICS and frames:
-            stamp = ros_io.stamp_of(msg)
+            try:
+                stamp = ros_io.stamp_of(msg)
+            except ValueError as exc:
+                raise BagError(f"bag {path}: the {topic} message logged at {log_ns} ns is "
+                               f"malformed: {exc}") from exc
             parts = assembler.add(key, stamp, msg)
             if parts is not None:
                 rec.frames[stamp] = ros_io.FrameMessages(**parts)

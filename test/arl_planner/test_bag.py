@@ -99,6 +99,15 @@ def test_a_truncated_bag_is_read_up_to_the_damage(recorded, tmp_path: Path) -> N
     assert report["episodes"] == full["episodes"][:len(report["episodes"])]
 
 
+def _copy_bag(source: Path, bag: BagWriter, change=lambda _topic, raw: raw) -> BagWriter:
+    """Write every message of ``source`` into ``bag``, through ``change(topic, raw)``."""
+    for topic, t, raw in iter_messages(open_bag(source)):
+        spec = next(s for s in TOPICS.topics.values() if s.name == topic)
+        bag.add_topic(topic, spec.type, [spec.qos])
+        bag.write(topic, t, change(topic, raw))
+    return bag
+
+
 def test_a_bag_missing_topics_is_refused_naming_them(tmp_path: Path) -> None:
     bag = BagWriter(tmp_path / "odom_only")
     bag.add_topic(TOPICS.odom.name, TOPICS.odom.type, [TOPICS.odom.qos])
@@ -113,11 +122,7 @@ def test_unknown_types_are_skipped_with_a_warning(recorded, tmp_path: Path,
     path, records = recorded
     bag = BagWriter(tmp_path / "extra")
     bag.add_topic("/tf", "tf2_msgs/msg/TFMessage", [TOPICS.odom.qos])
-    for topic, t, raw in iter_messages(open_bag(path)):
-        spec = next(s for s in TOPICS.topics.values() if s.name == topic)
-        bag.add_topic(topic, spec.type, [spec.qos])
-        bag.write(topic, t, raw)
-    bag.write("/tf", 1, b"\x00\x01\x00\x00" + b"\x00" * 4)
+    _copy_bag(path, bag).write("/tf", 1, b"\x00\x01\x00\x00" + b"\x00" * 4)
     bag.close()
     original = ros_io.message_type
 
@@ -132,6 +137,16 @@ def test_unknown_types_are_skipped_with_a_warning(recorded, tmp_path: Path,
         report, _ = evaluate_bag(tmp_path / "extra")
     assert report["skipped_unknown_types"] == {"/tf": "tf2_msgs/msg/TFMessage"}
     assert report["summary"] == summarise(records, dt=0.1)
+
+
+def test_a_malformed_path_is_refused_naming_its_topic(recorded, tmp_path: Path) -> None:
+    path, _ = recorded
+    centerline = TOPICS.centerline.name
+    _copy_bag(path, BagWriter(tmp_path / "bad_path"),
+              lambda topic, raw: b"\x00\x00\x00\x00" if topic == centerline else raw).close()
+    evaluate_bag(tmp_path / "bad_path")  # the metrics do not read the Paths
+    with pytest.raises(BagError, match=f"the {centerline} message logged at .* is malformed"):
+        load_recording(tmp_path / "bad_path", frames=True)
 
 
 @pytest.mark.parametrize("metadata, expected", [
