@@ -70,7 +70,8 @@ class Adapter(Node):
         self.busy = False
         self.planner_training = False  # a request waits for the planner's running session
         self._call: tuple[Future, float, int, TrainingRequest] | None = None
-        """The service call in flight: future, when it was made (monotonic s), its request."""
+        """The service call in flight: future, when it was made (monotonic s), the outcome's
+        stamp, the request. A call given up on may still be carried out by the planner."""
         # Wall clock: with use_sim_time, sim time stops when the bridge or planner does.
         self.create_timer(0.25, self._check_call, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.crashes = 0
@@ -139,10 +140,17 @@ class Adapter(Node):
     def _watch(self, future: Future, stamp: int, request: TrainingRequest,
                done: Callable[[Future, int, TrainingRequest], None]) -> None:
         self._call = (future, time.monotonic(), stamp, request)
-        future.add_done_callback(lambda f: None if f.cancelled() else done(f, stamp, request))
+
+        def on_done(f: Future) -> None:
+            if self._call is not None and self._call[0] is f:  # not one given up on
+                self._call = None
+                done(f, stamp, request)
+
+        future.add_done_callback(on_done)
 
     def _check_call(self) -> None:
-        if self._call is None or time.monotonic() - self._call[1] < self.call_timeout:
+        if (self._call is None or self._call[0].done()
+                or time.monotonic() - self._call[1] < self.call_timeout):
             return
         future, _, stamp, request = self._call
         self._call = None
@@ -154,7 +162,6 @@ class Adapter(Node):
         self._next()
 
     def _failed(self, future: Future, stamp: int, request: TrainingRequest) -> bool:
-        self._call = None
         if future.exception() is None and future.result() is not None:
             return False
         self.busy = False

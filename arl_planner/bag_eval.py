@@ -75,7 +75,7 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
         if key is None:
             continue
         if key in ros_io.WIRE_KEYS and rec.scan.types[topic] == "nav_msgs/msg/Path":
-            msg = bytes(raw)  # ros_io.frame_from_messages reads it without message objects
+            msg = raw  # ros_io.frame_from_messages reads the bytes without message objects
         else:
             msg = decode(rec.scan.types[topic], raw)
         if msg is None:

@@ -32,7 +32,7 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
     from rclpy.signals import SignalHandlerOptions
 
     from arl_planner import ros_io
-    from arl_planner.topics import default_topics
+    from arl_planner.topics import QosSpec, default_topics
 
     if not rate > 0:
         raise BagError(f"rate={rate}, expected a positive number")
@@ -56,8 +56,12 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                 echo(f"skipping {topic}: {exc}")
                 publishers[topic] = None
                 return None
-            qos = (ros_io.qos_profile(known[topic].qos, min_depth=ros_io.BURST_DEPTH)
-                   if topic in known else ros_io.BURST_DEPTH)
+            spec = known[topic].qos if topic in known else QosSpec(  # rclpy's default
+                "reliable", "volatile", "keep_last", 10)
+            # Volatile topics keep a replayed burst; latched ones keep their own depth, so that
+            # a late subscriber gets the latest few, not a thousand stale ones.
+            qos = ros_io.qos_profile(spec, min_depth=ros_io.BURST_DEPTH
+                                     if spec.durability == "volatile" else 1)
             publishers[topic] = node.create_publisher(msg_class, topic, qos)
         return publishers[topic]
 
@@ -75,14 +79,17 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                 continue
             if start_wall is None:
                 start_wall, first_log = time.monotonic(), log_ns
-            delay = start_wall + (log_ns - first_log) / 1e9 / rate - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            due = start_wall + (log_ns - first_log) / 1e9 / rate
+            while time.monotonic() < due and not should_stop():  # a signal ends a long gap
+                time.sleep(min(0.1, due - time.monotonic()))
+            if should_stop():
+                break
             publishers[topic].publish(raw)
             sent[topic] = sent.get(topic, 0) + 1
-        for pub in publishers.values():  # reliable subscribers get the last messages too
-            if pub is not None:
-                pub.wait_for_all_acked(Duration(seconds=2.0))
+        unacked = [t for t, pub in publishers.items()  # reliable subscribers get the last ones
+                   if pub is not None and not pub.wait_for_all_acked(Duration(seconds=2.0))]
+        if unacked:
+            echo(f"not acknowledged within 2 s by every subscriber: {unacked}")
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -33,6 +33,7 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, MultiArrayLayou
 from std_srvs.srv import Trigger
 
 from arl_planner import ros_io
+from arl_planner.config import ConfigError
 from arl_planner.learner import OnlineLearner
 from arl_planner.node_main import run_node
 from arl_planner.observation import ObservationError, build_observation, default_layout
@@ -90,16 +91,30 @@ class Planner(LifecycleNode):
         self.no_learning = ""
         self.refusal: str | None = None
         self.active = False
+        self.failure = "see the log"
+        """Why the last configure failed."""
         self._entities: list[Any] = []  # what on_configure creates and on_cleanup destroys
         if self.get_parameter("autostart").value:
-            self.trigger_configure()
-            self.trigger_activate()
+            for name, trigger in (("configure", self.trigger_configure),
+                                  ("activate", self.trigger_activate)):
+                if trigger() != TransitionCallbackReturn.SUCCESS:
+                    raise ConfigError(f"the {name} transition failed: {self.failure}")
 
     # --- lifecycle ------------------------------------------------------------------------
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Load the policy; create the publishers (silent until active), subscriptions,
-        ``~/retrain`` and the timers."""
+        ``~/retrain`` and the timers. Any error is logged, and what was made is undone."""
+        try:
+            self._configure()
+        except Exception as exc:  # rclpy would swallow it silently: say why, then fail
+            self.failure = f"configure failed: {exc!r}"
+            self.get_logger().error(self.failure)
+            self._destroy_entities()
+            return TransitionCallbackReturn.FAILURE
+        return super().on_configure(state)
+
+    def _configure(self) -> None:
         self.no_learning = ""
         self.learner, self.refusal = self._load(self.get_parameter("policy").value)
         self.assembler = FrameAssembler(FRAME_TOPICS)
@@ -117,7 +132,8 @@ class Planner(LifecycleNode):
         self.obs_pub = self.create_lifecycle_publisher(
             Float32MultiArray, self.topics.planner_observation.name, qos["planner_observation"]
         ) if self.get_parameter("publish_observation").value else None
-        entities = [self.cmd_pub, self.status_pub, *([self.obs_pub] if self.obs_pub else [])]
+        entities = self._entities
+        entities += [self.cmd_pub, self.status_pub, *([self.obs_pub] if self.obs_pub else [])]
         for key in FRAME_TOPICS:
             entities.append(self.create_subscription(
                 MSG_TYPES[key], self.topics.topics[key].name,
@@ -129,12 +145,13 @@ class Planner(LifecycleNode):
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # must tick while sim time stalls
         entities.append(self.create_timer(0.1, self._on_watchdog, clock=steady))
         entities.append(self.create_timer(1.0, self._publish_status, clock=steady))
-        self._entities = entities
-        return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Start answering frames and publishing."""
+        """Start answering frames and publishing, from a clean slate: parts of frames from
+        before a deactivation are dropped, and the watchdog starts afresh."""
         result = super().on_activate(state)  # enables the lifecycle publishers
+        self.assembler = FrameAssembler(FRAME_TOPICS)
+        self._last_stamp, self._watchdog_fired = None, False
         self.active, self._last_frame_at = True, time.monotonic()
         self._publish_status()
         return result
@@ -153,10 +170,17 @@ class Planner(LifecycleNode):
         return super().on_cleanup(state)
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Leave whatever state for finalized."""
+        """Leave whatever state for finalized (a running session's thread is a daemon: it
+        finds no status publisher at its end and says nothing)."""
         self.active = False
         self._destroy_entities()
         return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised: undo what configure made, back to unconfigured."""
+        self.active = False
+        self._destroy_entities()
+        return super().on_error(state)
 
     def _destroy_entities(self) -> None:
         destroy = {LifecyclePublisher: self.destroy_lifecycle_publisher,
@@ -275,6 +299,9 @@ class Planner(LifecycleNode):
 
     def _on_retrain(self, _request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
+        if not self.active:  # its status (which the adapter waits on) is silent then
+            response.success, response.message = False, "the planner is not active"
+            return response
         if self.learner is None:
             response.success, response.message = False, self.refusal or self.no_learning
             return response
@@ -292,6 +319,8 @@ class Planner(LifecycleNode):
         self._publish_status()
 
     def _publish_status(self) -> None:
+        if not self._entities:  # cleaned up or shut down (a session may end afterwards)
+            return
         learner = self.learner
         values = {"policy": self.get_parameter("policy").value,
                   "policy_version": learner.version if learner else -1,

@@ -60,11 +60,15 @@ class Recorder(Node):
                              f"absolute topic names; bad entries {bad!r}")
         run = check_run_name(self.get_parameter("run").value or default_run_name())
         self.bag = BagWriter(Path(self.get_parameter("bag_dir").value) / run)
-        self._pending = [t for t in topics if t not in self._known]
-        for topic in topics:
-            if topic in self._known:
-                spec = self._known[topic]
-                self._subscribe(topic, spec.type, spec.qos)
+        try:
+            self._pending = [t for t in topics if t not in self._known]
+            for topic in topics:
+                if topic in self._known:
+                    spec = self._known[topic]
+                    self._subscribe(topic, spec.type, spec.qos)
+        except ValueError:  # the bag holds nothing yet: close it, the error says why
+            self.destroy_node()
+            raise
         if self._pending:
             self.create_timer(0.5, self._discover)
         self.create_timer(self.get_parameter("flush_period").value, self.bag.flush)
@@ -90,8 +94,12 @@ class Recorder(Node):
             if not publishers:
                 continue
             qos = ros_io.qos_spec(publishers[0].qos_profile)
-            self._subscribe(topic, types[topic][0], qos)
             self._pending.remove(topic)
+            try:
+                self._subscribe(topic, types[topic][0], qos)
+            except ValueError as exc:  # not installed here, or not a Jazzy type: the rest goes on
+                self.get_logger().error(f"not recording {topic}: {exc}")
+                continue
             self.get_logger().info(f"recording {topic} ({types[topic][0]})")
 
     def destroy_node(self) -> None:

@@ -157,14 +157,23 @@ class FrameMessages:
 
 
 def stamp_of(msg: Any) -> int:
-    """The header stamp [ns] of a message, or of a serialised stamped message (bytes).
+    """The header stamp [ns] of a message, or of a serialised Path (bytes, see
+    :data:`WIRE_KEYS`).
 
     Raises:
-        ValueError: If bytes are not a little-endian CDR message with a header.
+        ObservationError: If bytes are not a readable Path.
     """
     if isinstance(msg, bytes):
-        return path_wire.stamp_ns(msg)
+        stamp = path_wire.stamp_ns(msg)
+        return stamp if stamp is not None else from_time(_read_path(msg).header.stamp)
     return from_time(msg.header.stamp)
+
+
+def _read_path(raw: bytes) -> Path:
+    try:
+        return deserialize_message(raw, Path)
+    except RuntimeError as exc:  # rclpy's RMWError for malformed CDR
+        raise ObservationError(f"a Path of {len(raw)} bytes cannot be read: {exc}") from exc
 
 
 def scan_message(scan: plain.Scan, stamp_ns: int, frame_id: str = BASE_FRAME) -> LaserScan:
@@ -233,10 +242,7 @@ def _path(msg: Path | bytes) -> np.ndarray:
         decoded = path_wire.decode_path(msg)
         if decoded is not None:
             return decoded[1]
-        try:  # a layout the fast reader does not take (frame ids of several lengths)
-            msg = deserialize_message(msg, Path)
-        except RuntimeError as exc:  # rclpy's RMWError for malformed CDR
-            raise ObservationError(f"a Path of {len(msg)} bytes cannot be read: {exc}") from exc
+        msg = _read_path(msg)  # what the fast reader does not take (see decode_path)
     return np.array([_pose_xyyaw(p.pose) for p in msg.poses], dtype=float).reshape(-1, 3)
 
 
@@ -244,13 +250,10 @@ def frame_from_messages(msgs: FrameMessages) -> plain.Frame:
     """Rebuild the :class:`~arl_planner.frame.Frame` from its six messages.
 
     Raises:
-        ObservationError: If the messages do not share one stamp.
+        ObservationError: If the messages do not share one stamp, or a Path cannot be read.
     """
-    try:
-        stamps = {name: stamp_of(getattr(msgs, name)) for name in
-                  ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")}
-    except ValueError as exc:
-        raise ObservationError(str(exc)) from exc
+    stamps = {name: stamp_of(getattr(msgs, name))
+              for name in ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")}
     if len(set(stamps.values())) != 1:
         raise ObservationError(f"frame messages carry different stamps {stamps}, expected one")
     x, y, yaw = _pose_xyyaw(msgs.odom.pose.pose)

@@ -109,22 +109,16 @@ class Processes:
         """Children that have exited, with their exit codes."""
         return {n: p.returncode for n, p in self.children.items() if p.poll() is not None}
 
-    def signal(self, sig: int) -> None:
-        """Forward ``sig`` to every running child."""
-        for proc in self.children.values():
-            if proc.poll() is None:
-                proc.send_signal(sig)
-
-    def stop(self, timeout: float = 10.0, *, last: tuple[str, ...] = (RECORDER[0],)
-             ) -> dict[str, int]:
-        """SIGINT every child (those in ``last`` once the others have exited, so that the
-        recorder gets everything), wait up to ``timeout`` s each round, then kill; return the
-        exit codes."""
+    def stop(self, timeout: float = 10.0, *, sig: int = signal.SIGINT,
+             last: tuple[str, ...] = (RECORDER[0],)) -> dict[str, int]:
+        """Send ``sig`` to every child (to those in ``last`` once the others have exited, so
+        that the recorder gets everything), wait up to ``timeout`` s each round, then kill;
+        return the exit codes."""
         for names in ([n for n in self.children if n not in last],
                       [n for n in self.children if n in last]):
             procs = [self.children[n] for n in names if self.children[n].poll() is None]
             for proc in procs:
-                proc.send_signal(signal.SIGINT)
+                proc.send_signal(sig)
             deadline = time.monotonic() + timeout
             for proc in procs:
                 try:
@@ -197,7 +191,8 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
             procs.start(commands[:1])
             commands = commands[1:]
             _wait_for_recorder(node, executor, procs, lambda: bool(stop_signal))
-        procs.start(commands)
+        if not stop_signal:  # interrupted while the recorder started: nothing else to run
+            procs.start(commands)
         while not stop_signal and len(outcomes) < options.episodes:
             executor.spin_once(timeout_sec=0.1)
             if procs.exited():
@@ -209,9 +204,7 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
                and time.monotonic() < grace):
             executor.spin_once(timeout_sec=0.05)
         early = procs.exited()
-        if stop_signal:
-            procs.signal(stop_signal[0])
-        codes = procs.stop()
+        codes = procs.stop(sig=stop_signal[0] if stop_signal else signal.SIGINT)  # forwarded
         node.destroy_node()
     finally:
         if any(p.poll() is None for p in procs.children.values()):

@@ -24,12 +24,13 @@ def generate_launch_description() -> LaunchDescription:
     mode = LaunchConfiguration("mode")
     record = LaunchConfiguration("record")
     # Lockstep starts once the planner (and the recorder, when recording) has subscribed.
-    subscribers = PythonExpression(["2 if '", record, "'.lower() == 'true' else 1"])
+    # (IfCondition's truth values: true / 1, any case)
+    subscribers = PythonExpression(["2 if '", record, "'.lower() in ('true', '1') else 1"])
     return LaunchDescription([
         DeclareLaunchArgument("scenario", default_value="s1", description="scenario name or path"),
         DeclareLaunchArgument("policy", default_value="default", description="checkpoint dir"),
         DeclareLaunchArgument("mode", default_value="lockstep", description="lockstep|realtime"),
-        DeclareLaunchArgument("record", default_value="true",
+        DeclareLaunchArgument("record", default_value="true", choices=["true", "false"],
                               description="record the run to bags/<run>/ (MCAP)"),
         Node(package="arl_planner", executable="recorder_node", name="arl_recorder",
              parameters=[os.path.join(params, "arl_recorder.yaml")], output="screen",

@@ -54,9 +54,21 @@ def test_other_layouts_are_read_the_slow_way_and_garbage_is_refused() -> None:
     raw = serialize_message(msg)
     assert decode_path(raw) is None
     assert np.array_equal(ros_io._path(raw), poses)
-    for bad in (b"", b"\x00\x01\x00\x00", b"\x00\x01\x00\x00" + b"\xff" * 40, raw[:-8]):
+    count_at = 4 + 16  # after the encapsulation and the Path's header with frame id "map"
+    bogus_count = raw[:count_at] + (2**32 - 1).to_bytes(4, "little") + raw[count_at + 4:]
+    for bad in (b"", b"\x00\x01\x00\x00", b"\x00\x01\x00\x00" + b"\xff" * 40, raw[:-8],
+                bogus_count):  # a count of 4 billion poses is refused before any allocation
         assert decode_path(bad) is None
         with pytest.raises(ObservationError, match="cannot be read"):
             ros_io._path(bad)
-    with pytest.raises(ValueError, match="not a little-endian CDR"):
-        stamp_ns(b"\x00\x00\x00\x00" + raw[4:])  # big-endian
+    assert stamp_ns(b"\x00\x00\x00\x00" + raw[4:]) is None  # not little-endian: rclpy's turn
+    with pytest.raises(ObservationError, match="cannot be read"):
+        ros_io.stamp_of(b"\x00\x00")
+
+
+def test_encoding_refuses_bad_poses_and_stamps() -> None:
+    with pytest.raises(ValueError, match=r"shape \(3, 3\), expected \(N, 4\)"):
+        encode_path(np.zeros((3, 3)), STAMP, "map")
+    for stamp in (-1, 2**31 * 10**9):
+        with pytest.raises(ValueError, match=r"expected 0 <= stamp < 2\*\*31 s"):
+            encode_path(np.zeros((1, 4)), stamp, "map")
