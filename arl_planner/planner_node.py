@@ -80,6 +80,10 @@ class Planner(LifecycleNode):
         self.declare_parameter("publish_observation", False, ParameterDescriptor(
             description="debug: publish each observation on /arl/planner/observation",
             read_only=True))
+        self.declare_parameter("min_cmd_subscribers", 1, _int_range(
+            "subscribe to the frames only once /arl/cmd has this many subscriptions (the "
+            "bridge, +1 with a recorder), so that no command goes unrecorded", 1, 100,
+            read_only=True))
         self.declare_parameter("autostart", True, ParameterDescriptor(
             description="configure and activate at start; false: wait for a lifecycle manager "
                         "(~/change_state)", read_only=True))
@@ -134,17 +138,29 @@ class Planner(LifecycleNode):
         ) if self.get_parameter("publish_observation").value else None
         entities = self._entities
         entities += [self.cmd_pub, self.status_pub, *([self.obs_pub] if self.obs_pub else [])]
-        for key in FRAME_TOPICS:
-            entities.append(self.create_subscription(
-                MSG_TYPES[key], self.topics.topics[key].name,
-                lambda msg, key=key: self._on_part(key, msg), qos[key],
-                raw=key in ros_io.WIRE_KEYS))
-        entities.append(self.create_subscription(
-            DiagnosticArray, self.topics.episode_step.name, self._on_step, qos["episode_step"]))
+        self._subscribed = False
         entities.append(self.create_service(Trigger, "~/retrain", self._on_retrain))
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # must tick while sim time stalls
         entities.append(self.create_timer(0.1, self._on_watchdog, clock=steady))
         entities.append(self.create_timer(1.0, self._publish_status, clock=steady))
+        self._subscribe_when_heard()
+
+    def _subscribe_when_heard(self) -> None:
+        """Subscribe to the frames and step reports once ``/arl/cmd`` has
+        ``min_cmd_subscribers``: a lockstep bridge waits for these subscriptions, so it starts
+        only when every listener of the commands (a recorder too) gets them all."""
+        if self._subscribed or (self.cmd_pub.get_subscription_count()
+                                < self.get_parameter("min_cmd_subscribers").value):
+            return
+        qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
+        for key in FRAME_TOPICS:
+            self._entities.append(self.create_subscription(
+                MSG_TYPES[key], self.topics.topics[key].name,
+                lambda msg, key=key: self._on_part(key, msg), qos[key],
+                raw=key in ros_io.WIRE_KEYS))
+        self._entities.append(self.create_subscription(
+            DiagnosticArray, self.topics.episode_step.name, self._on_step, qos["episode_step"]))
+        self._subscribed = True
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Start answering frames and publishing, from a clean slate: parts of frames from
@@ -279,6 +295,7 @@ class Planner(LifecycleNode):
             self.learner.add(transition)
 
     def _on_watchdog(self) -> None:
+        self._subscribe_when_heard()
         if not self.active:
             return
         timeout = self.get_parameter("watchdog_timeout").value

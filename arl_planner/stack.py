@@ -66,12 +66,16 @@ class StackOptions:
 def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
     """(node name, argv) of every node, with its parameter file and the options; the recorder
     (when recording) comes first."""
-    # Lockstep waits for the recorder's and this process's subscriptions too: nothing is lost.
+    # Lockstep waits for the recorder's and this process's subscriptions too, and the planner
+    # for the recorder's /arl/cmd subscription: nothing is lost.
     own = {"sim_bridge": {"scenario": options.scenario, "seed": str(options.seed),
                           "mode": options.mode, "episode_limit": str(options.episodes),
                           "min_frame_subscribers": str(1 + options.record),
-                          "min_step_subscribers": str(2 + options.record)},
-           "arl_planner": {"policy": options.policy},
+                          "min_step_subscribers": str(2 + options.record),
+                          "min_outcome_subscribers": str(1 + options.with_adapter
+                                                         + options.record)},
+           "arl_planner": {"policy": options.policy,
+                           "min_cmd_subscribers": str(1 + options.record)},
            "arl_adapter": {"policy": options.policy},
            "arl_recorder": {"bag_dir": str(options.bag_dir), "run": check_run_name(options.run)}}
     commands = []

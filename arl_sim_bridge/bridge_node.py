@@ -70,6 +70,10 @@ class SimBridge(Node):
         self.declare_parameter("min_step_subscribers", 1, _describe(
             "... and /arl/episode/step this many (the planner; +1 for each listener such as "
             "arl stack or a recorder)", lo=1, hi=100, integer=True, read_only=True))
+        self.declare_parameter("min_outcome_subscribers", 1, _describe(
+            "after episode_limit episodes, wait up to 5 s for this many /arl/episode/outcome "
+            "subscribers (latched: a late match still gets every outcome) before exiting",
+            lo=0, hi=100, integer=True, read_only=True))
         self.declare_parameter("markers_every", 10, _describe(
             "publish /arl/viz/markers every this many steps (0: only at episode start)", lo=0,
             hi=10_000, integer=True))
@@ -211,9 +215,10 @@ class SimBridge(Node):
 def _spin_until_done(node: SimBridge, executor: Executor) -> None:
     while rclpy.ok() and not node.finished:
         executor.spin_once(timeout_sec=0.1)
-    if node.finished:  # the last outcome must reach its subscribers before we exit
-        deadline = time.monotonic() + 3.0  # a listener still in discovery gets a moment
-        while (node.pubs["episode_outcome"].get_subscription_count() == 0
+    if node.finished:  # the outcomes must reach their subscribers before we exit
+        deadline = time.monotonic() + 5.0  # a listener still in discovery gets a moment
+        wanted = node.get_parameter("min_outcome_subscribers").value
+        while (node.pubs["episode_outcome"].get_subscription_count() < wanted
                and time.monotonic() < deadline):
             executor.spin_once(timeout_sec=0.05)
         for key in ("episode_step", "episode_outcome", "crash", "bridge_status"):

@@ -23,7 +23,8 @@ def generate_launch_description() -> LaunchDescription:
     policy = LaunchConfiguration("policy")
     mode = LaunchConfiguration("mode")
     record = LaunchConfiguration("record")
-    # Lockstep starts once the planner (and the recorder, when recording) has subscribed.
+    # Lockstep starts once the planner (and the recorder, when recording) has subscribed; the
+    # planner subscribes once the bridge (and the recorder) listen to its commands.
     # (IfCondition's truth values: true / 1, any case)
     subscribers = PythonExpression(["2 if '", record, "'.lower() in ('true', '1') else 1"])
     return LaunchDescription([
@@ -39,9 +40,11 @@ def generate_launch_description() -> LaunchDescription:
              parameters=[os.path.join(params, "sim_bridge.yaml"),
                          {"scenario": scenario, "mode": mode,
                           "min_frame_subscribers": subscribers,
+                          "min_outcome_subscribers": subscribers,  # the adapter (+ recorder)
                           "min_step_subscribers": subscribers}], output="screen"),
         Node(package="arl_planner", executable="planner_node", name="arl_planner",
-             parameters=[os.path.join(params, "arl_planner.yaml"), {"policy": policy}],
+             parameters=[os.path.join(params, "arl_planner.yaml"),
+                         {"policy": policy, "min_cmd_subscribers": subscribers}],
              output="screen"),
         Node(package="arl_planner", executable="adapter_node", name="arl_adapter",
              parameters=[os.path.join(params, "arl_adapter.yaml"), {"policy": policy}],

@@ -9,4 +9,5 @@ arl_planner:
     watchdog_timeout: 0.5     # [s] without a complete frame -> safe command
     save_after_retrain: false
     save_dir: runs/planner
+    min_cmd_subscribers: 1    # frames are subscribed once /arl/cmd has this many listeners (+1: recorder)
     autostart: true           # configure + activate at start; false: wait for ~/change_state

@@ -10,3 +10,4 @@ sim_bridge:
     markers_every: 10     # /arl/viz/markers every N steps (0: episode start only)
     min_frame_subscribers: 1  # lockstep starts when each frame topic has this many (+1: recorder)
     min_step_subscribers: 1   # ... and /arl/episode/step this many (+1 per listener)
+    min_outcome_subscribers: 1  # at the episode limit, wait (5 s max) for this many outcome listeners

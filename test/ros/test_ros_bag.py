@@ -49,6 +49,20 @@ def test_stack_records_every_message_and_the_bag_gives_the_live_metrics(
     assert counts[TOPICS.episode_step.name] == steps
     assert counts[TOPICS.episode_outcome.name] == 2
     assert counts[TOPICS.road_markers.name] == 2
+    # And the planner's side: every frame's command, the first ones included (the run's very
+    # last frame may be left unanswered when the planner is stopped).
+    stamps = _stamps(tmp_path / "run", (TOPICS.odom.name, TOPICS.cmd.name))
+    frames, cmds = stamps[TOPICS.odom.name], stamps[TOPICS.cmd.name]
+    assert cmds <= frames and frames - cmds <= {max(frames)}, sorted(frames - cmds)
+
+
+def _stamps(bag: Path, topics: tuple[str, ...]) -> dict[str, set[int]]:
+    scan = open_bag(bag)
+    out: dict[str, set[int]] = {t: set() for t in topics}
+    for t, _, raw in iter_messages(scan):
+        if t in out:
+            out[t].add(ros_io.from_time(decode(scan.types[t], raw).header.stamp))
+    return out
 
 
 def _reports(bag: Path, topic: str) -> list[dict[str, str]]:
