@@ -232,16 +232,25 @@ def test_planner_lifecycle_answers_frames_only_when_active(probe, children, chec
     get_state = probe.node.create_client(GetState, "/arl_planner/get_state")
     change = probe.node.create_client(ChangeState, "/arl_planner/change_state")
 
-    def call(client, request):
+    def call(client, request, seconds: float = 5.0):
+        """The answer, or None: a reply can be lost while the service's reply writer is still
+        matching this client (a known DDS service race), so callers retry or check."""
         future = client.call_async(request)
-        probe.wait_for(future.done, f"an answer from {client.srv_name}", 20)
-        return future.result()
+        deadline = time.monotonic() + seconds
+        while not future.done() and time.monotonic() < deadline:
+            probe.executor.spin_once(timeout_sec=0.05)
+        return future.result() if future.done() else None
 
     def state() -> str:
-        return call(get_state, GetState.Request()).current_state.label
+        for _ in range(6):  # get_state is idempotent: ask again
+            answer = call(get_state, GetState.Request())
+            if answer is not None:
+                return answer.current_state.label
+        raise AssertionError("no answer from /arl_planner/get_state")
 
-    def transition(transition_id: int) -> bool:
-        return call(change, ChangeState.Request(transition=Transition(id=transition_id))).success
+    def transition(transition_id: int, to: str) -> bool:
+        answer = call(change, ChangeState.Request(transition=Transition(id=transition_id)), 20)
+        return (answer.success if answer is not None else True) and state() == to
 
     def answered(stamp: int, seconds: float) -> bool:
         msgs = _frame_messages(stamp)
@@ -259,14 +268,14 @@ def test_planner_lifecycle_answers_frames_only_when_active(probe, children, chec
     probe.wait_for(lambda: get_state.service_is_ready() and change.service_is_ready(),
                    "the planner's lifecycle services", 30)
     assert state() == "unconfigured" and not answered(1_000_000_000, 1.0) and not status
-    assert transition(Transition.TRANSITION_CONFIGURE) and state() == "inactive"
+    assert transition(Transition.TRANSITION_CONFIGURE, "inactive")
     assert not answered(2_000_000_000, 1.0)
-    assert transition(Transition.TRANSITION_ACTIVATE) and state() == "active"
+    assert transition(Transition.TRANSITION_ACTIVATE, "active")
     assert answered(3_000_000_000, 15.0)
     probe.wait_for(lambda: status, "the status once active", 10)
-    assert transition(Transition.TRANSITION_DEACTIVATE) and state() == "inactive"
+    assert transition(Transition.TRANSITION_DEACTIVATE, "inactive")
     assert not answered(4_000_000_000, 1.0)
-    assert transition(Transition.TRANSITION_CLEANUP) and state() == "unconfigured"
+    assert transition(Transition.TRANSITION_CLEANUP, "unconfigured")
 
 
 def test_killing_the_planner_in_lockstep_gives_a_timeout_report(probe, children,
