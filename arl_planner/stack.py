@@ -21,6 +21,9 @@ RECORDER = ("arl_recorder", "arl_planner.recorder_node", "arl_recorder.yaml")
 NODES = (("sim_bridge", "arl_sim_bridge.bridge_node", "sim_bridge.yaml"),
          ("arl_planner", "arl_planner.planner_node", "arl_planner.yaml"),
          ("arl_adapter", "arl_planner.adapter_node", "arl_adapter.yaml"))
+BRIDGE_EXIT_TIMEOUT = 20.0
+"""After the last episode: how long [s] the bridge may take to see its last messages
+acknowledged (its own wait is at most 5 s for listeners and 10 s for acknowledgements)."""
 
 
 def isolated_domain_id() -> int:
@@ -208,6 +211,13 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
                and time.monotonic() < grace):
             executor.spin_once(timeout_sec=0.05)
         early = procs.exited()
+        # The bridge exits by itself once every subscriber (the recorder too) acknowledged its
+        # last messages; stopping it earlier could cut a retransmission short.
+        bridge = procs.children.get(NODES[0][0])
+        deadline = time.monotonic() + BRIDGE_EXIT_TIMEOUT
+        while (not stop_signal and len(outcomes) >= options.episodes and bridge is not None
+               and bridge.poll() is None and time.monotonic() < deadline):
+            executor.spin_once(timeout_sec=0.05)
         codes = procs.stop(sig=stop_signal[0] if stop_signal else signal.SIGINT)  # forwarded
         node.destroy_node()
     finally:

@@ -212,6 +212,10 @@ class SimBridge(Node):
         return response
 
 
+ACK_TIMEOUT = 10.0
+"""At the episode limit: how long [s] to wait for every subscriber's acknowledgements."""
+
+
 def _spin_until_done(node: SimBridge, executor: Executor) -> None:
     while rclpy.ok() and not node.finished:
         executor.spin_once(timeout_sec=0.1)
@@ -221,8 +225,14 @@ def _spin_until_done(node: SimBridge, executor: Executor) -> None:
         while (node.pubs["episode_outcome"].get_subscription_count() < wanted
                and time.monotonic() < deadline):
             executor.spin_once(timeout_sec=0.05)
-        for key in ("episode_step", "episode_outcome", "crash", "bridge_status"):
-            node.pubs[key].wait_for_all_acked(Duration(seconds=2.0))
+        # Reliable subscribers get every last message: a sample lost on the way is resent
+        # only after the next heartbeat (Fast DDS: every 3 s), so wait longer than that.
+        deadline = time.monotonic() + ACK_TIMEOUT
+        for pub in node.pubs.values():
+            left = max(deadline - time.monotonic(), 0.01)
+            if not pub.wait_for_all_acked(Duration(seconds=left)):
+                node.get_logger().warning(f"{pub.topic_name}: not every subscriber "
+                                          f"acknowledged the last messages in {ACK_TIMEOUT} s")
 
 
 def main(args: list[str] | None = None) -> None:

@@ -36,7 +36,8 @@ def test_stack_records_every_message_and_the_bag_gives_the_live_metrics(
     assert summary["episodes"] == 2 and summary["exit_codes"]["arl_recorder"] == 0, summary
     report, rec = evaluate_bag(tmp_path / "run")
     # Parity: the metrics of the bag equal, exactly, those arl stack computed live.
-    assert report["summary"] == summary["metrics"]
+    assert report["summary"] == summary["metrics"], (report["episodes"],
+                                                     report["incomplete_episodes"], summary)
     assert report["finalised"] and report["stopped"] is None
     # No drops at full lockstep speed: every message the bridge published is in the bag.
     steps = sum(e["steps"] for e in report["episodes"])
