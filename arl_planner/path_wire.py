@@ -34,23 +34,26 @@ def _align(n: int, to: int) -> int:
     return -(-n // to) * to
 
 
-def _size(header_len: int, pose_frame_len: int, n: int) -> int:
-    """The payload's size [bytes] for frame ids of ``header_len`` / ``pose_frame_len`` bytes
-    (NUL included) and ``n`` poses; arithmetic only, so a bogus count costs nothing."""
+def _geometry(header_len: int, pose_frame_len: int) -> tuple[int, int, int, int]:
+    """For frame ids of ``header_len`` / ``pose_frame_len`` bytes (NUL included): the payload
+    offsets of pose 0's header and of its doubles, the offset of a later pose's doubles from
+    its (8-aligned) header, and the size of a later pose."""
     first = _align(12 + header_len, 4) + 4  # after the Path header and the pose count
-    if n == 0:
-        return first
-    second = _align(first + 12 + pose_frame_len, 8) + _DOUBLES
-    return second + (_align(12 + pose_frame_len, 8) + _DOUBLES) * (n - 1)
+    to_doubles = _align(12 + pose_frame_len, 8)
+    return first, _align(first + 12 + pose_frame_len, 8), to_doubles, to_doubles + _DOUBLES
+
+
+def _size(header_len: int, pose_frame_len: int, n: int) -> int:
+    """The payload's size [bytes] with ``n`` poses; arithmetic only, so a bogus count costs
+    nothing."""
+    first, first_doubles, _, stride = _geometry(header_len, pose_frame_len)
+    return first if n == 0 else first_doubles + _DOUBLES + stride * (n - 1)
 
 
 def _layout(header_len: int, pose_frame_len: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Payload offsets of each pose's header and of its doubles (``n`` >= 1)."""
-    first = _align(12 + header_len, 4) + 4
-    to_doubles = _align(12 + pose_frame_len, 8)  # from an 8-aligned pose header
-    first_doubles = _align(first + 12 + pose_frame_len, 8)
-    second = first_doubles + _DOUBLES  # 8-aligned: every later pose has the same size
-    rest = second + (to_doubles + _DOUBLES) * np.arange(n - 1)
+    first, first_doubles, to_doubles, stride = _geometry(header_len, pose_frame_len)
+    rest = first_doubles + _DOUBLES + stride * np.arange(n - 1)  # 8-aligned, all one size
     return (np.concatenate([[first], rest]),
             np.concatenate([[first_doubles], rest + to_doubles]))
 

@@ -89,6 +89,7 @@ class Planner(LifecycleNode):
                         "(~/change_state)", read_only=True))
         torch.set_num_threads(1)  # inference of one state; the learner shares the cores
         self.topics = default_topics()
+        self._qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
         self.layout = default_layout()
         self.learner: OnlineLearner | None = None
         self.actor_only: Actor | None = None
@@ -129,7 +130,7 @@ class Planner(LifecycleNode):
         self._last_stamp: int | None = None
         self._watchdog_fired = False
         self._logged_at = 0.0
-        qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
+        qos = self._qos
         self.cmd_pub = self.create_lifecycle_publisher(Joy, self.topics.cmd.name, qos["cmd"])
         self.status_pub = self.create_lifecycle_publisher(
             DiagnosticArray, self.topics.planner_status.name, qos["planner_status"])
@@ -152,7 +153,7 @@ class Planner(LifecycleNode):
         if self._subscribed or (self.cmd_pub.get_subscription_count()
                                 < self.get_parameter("min_cmd_subscribers").value):
             return
-        qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
+        qos = self._qos
         for key in FRAME_TOPICS:
             self._entities.append(self.create_subscription(
                 MSG_TYPES[key], self.topics.topics[key].name,

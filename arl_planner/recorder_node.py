@@ -60,8 +60,8 @@ class Recorder(Node):
                              f"absolute topic names; bad entries {bad!r}")
         run = check_run_name(self.get_parameter("run").value or default_run_name())
         self.bag = BagWriter(Path(self.get_parameter("bag_dir").value) / run)
+        self._pending = [t for t in topics if t not in self._known]
         try:
-            self._pending = [t for t in topics if t not in self._known]
             for topic in topics:
                 if topic in self._known:
                     spec = self._known[topic]
