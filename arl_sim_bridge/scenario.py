@@ -41,10 +41,22 @@ class TrafficConfig:
     density: float = field(doc="fraction of spawn slots filled", ge=0.0, le=1.0)
     slot_spacing: float = field(doc="distance between spawn slots [m]", ge=6.0)
     speed_kmh: float = field(doc="IDM desired speed [km/h]", gt=0.0, le=200.0)
+    speed_spread: float = field(doc="per-vehicle desired speed spread (fraction)", ge=0.0,
+                                le=0.9)
     time_headway: float = field(doc="IDM desired time gap [s]", gt=0.0)
+    headway_spread: float = field(doc="per-vehicle time gap spread (fraction)", ge=0.0, le=0.9)
     min_gap: float = field(doc="IDM jam distance [m]", ge=0.0)
     trigger_distance: float = field(doc="a block's vehicles start when the ego is this close "
                                     "to the block [m]", ge=0.0)
+    ramp_density: float = field(doc="fraction of ramp-lane spawn slots filled", ge=0.0, le=1.0)
+    lane_change: bool = field(doc="MOBIL lane changes on or off")
+    politeness: float = field(doc="MOBIL politeness", ge=0.0, le=1.0)
+    lane_change_min_gain: float = field(doc="MOBIL acceleration threshold [m/s^2]", ge=0.0)
+    lane_change_max_braking: float = field(doc="safe braking imposed on the new follower "
+                                           "[m/s^2]", gt=0.0)
+    lane_change_interval: float = field(doc="time between MOBIL decisions [s]", gt=0.0)
+    lane_change_duration: float = field(doc="time to move across one lane [s]", gt=0.0)
+    mobil_radius: float = field(doc="MOBIL runs for vehicles this close to the ego [m]", gt=0.0)
 
 
 @dataclass(frozen=True)

@@ -170,7 +170,7 @@ class World:
         self.stalled = self.stalled + 1 if self.ego.speed < STALL_SPEED else 0
 
         local = self._localise(self.local.edge)
-        ego_lanes, ego_s = self._ego_on_through_lanes(local)
+        ego_lanes, ego_s = self._ego_on_lanes(local)
         progress_s = (local or self.local).route_s
         self.traffic.step(self.dt, progress_s, ego_lanes, ego_s, self.ego.speed, self.obstacles)
         outcome = self._outcome(local)
@@ -189,17 +189,24 @@ class World:
         return StepResult(terms, outcome, terminated=outcome is not None and not truncated,
                           truncated=truncated)
 
-    def _ego_on_through_lanes(self, local: Localisation | None) -> tuple[np.ndarray, np.ndarray]:
-        """Through lanes the ego's body overlaps, with its route coordinate on each."""
+    def _ego_on_lanes(self, local: Localisation | None) -> tuple[np.ndarray, np.ndarray]:
+        """Lanes the ego's body overlaps, with its route coordinate measured on each.
+
+        A lane index of ``K`` is the ramp lane of a ramp edge. On a neighbouring lane the ego's
+        coordinate is its projection onto that lane, not its own lane's coordinate: on a curve
+        the two differ by the lanes' difference in radius.
+        """
         if local is None:
             return np.zeros(0, dtype=int), np.zeros(0)
-        k, w, n = local.lane, self.road.lane_width, self.road.lane_count
-        reach = (w - self.ego.WIDTH) / 2
+        road, k = self.road, local.lane
+        reach = (road.lane_width - self.ego.WIDTH) / 2
         lanes = [k] + ([k - 1] if local.lateral < -reach else []) \
             + ([k + 1] if local.lateral > reach else [])
-        lanes = np.array([x for x in lanes if 0 <= x < n], dtype=int)
-        s = self.road.offsets[local.edge, lanes] + local.s
-        return lanes, s
+        lanes = np.array([x for x in lanes if 0 <= x < len(road.route[local.edge].lanes)],
+                         dtype=int)
+        s, _ = road.lanes.local(road.lane_ids[local.edge][lanes], self.ego.position)
+        through = np.minimum(lanes, road.lane_count - 1)
+        return lanes, road.offsets[local.edge, through] + s
 
     def route_completion(self) -> float:
         """Fraction of the route driven, on the ego's current lane index."""
@@ -246,6 +253,13 @@ class World:
                      lidar=self._lidar(np.array([x, y]), yaw),
                      side=self._side(), centerline=self._centerline(sensors),
                      checkpoints=self._checkpoints(), cmd_applied=self.command.copy())
+
+    def others(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every other vehicle's position (N, 2), heading (N,) and speed (N,), highway-env frame.
+
+        The privileged view (the expert driver's): route traffic first, in ``traffic`` order.
+        """
+        return self.traffic.positions, self.traffic.headings, self.traffic.speed
 
     def boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """All vehicles' and objects' boxes (centres, headings, lengths, widths), REP 103."""

@@ -23,7 +23,7 @@ layout:
   lidar_beams: 40        # range / lidar_range per beam, 1 = nothing within range
 normalisation:
   border_distance: 18.0  # (3 lanes + 1) * 4.5 m, MetaDrive's (MAX_LANE_NUM + 1) * MAX_LANE_WIDTH
-  max_speed_kmh: 80.0
+  max_speed_kmh: 40.0    # the vehicle's top speed, as MetaDrive normalises (S1-S5: 40 km/h)
   yaw_rate: 1.0          # rad/s
   lateral_width: 4.5     # MetaDrive's MAX_LANE_WIDTH
   navi_distance: 50.0

@@ -15,16 +15,27 @@ map:
 traffic:
   density: 0.1                # fraction of a block's 10 m spawn slots filled (not the spawn block)
   slot_spacing: 10.0
-  speed_kmh: 30.0             # IDM desired speed
-  time_headway: 1.5           # IDM desired time gap [s]
+  speed_kmh: 30.0             # IDM desired speed, mean (MetaDrive IDMPolicy.NORMAL_SPEED)
+  speed_spread: 0.15          # per vehicle, uniform in speed_kmh * (1 +- spread), seeded by the map
+  time_headway: 1.5           # IDM desired time gap [s], mean (highway-env IDMVehicle.TIME_WANTED)
+  headway_spread: 0.3         # per vehicle, uniform in time_headway * (1 +- spread)
   min_gap: 10.0               # IDM jam distance, centre to centre as in highway-env [m]
   trigger_distance: 50.0      # a block's vehicles start once the ego is this close to the block
+  ramp_density: 0.1           # fraction of the 10 m slots on ramp lanes filled
+  lane_change: true           # MOBIL lane changes (highway-env IDMVehicle, MetaDrive IDMPolicy)
+  politeness: 0.0             # MOBIL politeness (highway-env IDMVehicle.POLITENESS)
+  lane_change_min_gain: 0.2   # MOBIL acceleration threshold [m/s^2] (LANE_CHANGE_MIN_ACC_GAIN)
+  lane_change_max_braking: 2.0  # safe braking limit on the new follower [m/s^2] (..._MAX_BRAKING_IMPOSED)
+  lane_change_interval: 1.0   # seconds between a vehicle's MOBIL decisions (LANE_CHANGE_DELAY)
+  lane_change_duration: 2.0   # seconds to move across one lane (highway-env's lateral controller
+                              # takes about 2 s at 30 km/h)
+  mobil_radius: 100.0         # MOBIL runs only for vehicles this close to the ego [m]
 objects:
   broken_down_per_block: 0.0  # probability that a block holds a broken-down car
   cones_per_block: 0.0        # probability that a block holds a group of cones
 spawn_lane: random            # random, middle, or a lane index (0 = leftmost)
 ego:
-  max_speed_kmh: 80.0
+  max_speed_kmh: 40.0        # the paper's conclusion: its model ran under a 40 km/h limit
   max_steering_deg: 40.0
   max_acceleration: 4.0       # m/s^2 at throttle +1
   max_braking: 8.0            # m/s^2 at throttle -1
@@ -47,6 +58,7 @@ reward:
   crash_object: -50.0
   success_distance: 5.0       # success within this distance of the final lane's end
 episode:
-  max_steps: 1000             # 100 s at 10 Hz, then timeout
+  max_steps: 10000            # MetaDrive's horizon is None; a safety horizon so that a parked
+                              # policy still ends (1000 s at 10 Hz), reported as a timeout
   max_stall_steps: 0          # > 0: also time out after this many steps below 0.5 m/s (0 = off)
   policy_hz: 10.0

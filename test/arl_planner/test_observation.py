@@ -37,7 +37,7 @@ def test_normalisation_of_each_value():
     assert values["left_border"] == pytest.approx(1.75 / 18)
     assert values["right_border"] == pytest.approx(5.25 / 18)
     assert values["heading_error"] == pytest.approx(0.5)
-    assert values["speed"] == pytest.approx(37.0 / 81.0)
+    assert values["speed"] == pytest.approx(37.0 / 41.0)
     assert values["steering"] == pytest.approx(0.6)
     assert values["last_steering"] == pytest.approx(0.6)
     assert values["last_throttle"] == pytest.approx(0.3)

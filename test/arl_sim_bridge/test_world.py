@@ -95,12 +95,10 @@ def test_driving_off_the_road_is_out_of_road():
 
 def test_ramming_a_vehicle_is_crash_vehicle():
     world = _world()
-    traffic = world.traffic
-    traffic.lane = np.array([world.local.lane])
-    traffic.route_s = np.array([world.local.route_s + 15.0])
-    traffic.speed, traffic.active = np.zeros(1), np.zeros(1, dtype=bool)
-    traffic.trigger_s = np.array([np.inf])          # parked: it never starts
-    traffic.positions, traffic.headings = world.road.route_pose(traffic.lane, traffic.route_s)
+    world.traffic.place(np.array([world.local.lane]), np.array([world.local.route_s + 15.0]),
+                        speed=np.zeros(1), active=np.zeros(1, dtype=bool),
+                        trigger_s=np.array([np.inf]),   # parked: it never starts
+                        desired_speed=8.0, time_headway=1.5)
     result = _drive(world, [0.0, 1.0])
     assert result.outcome == "crash_vehicle"
     assert result.reward.total == STRAIGHT.reward.crash_vehicle
@@ -146,15 +144,16 @@ def test_traffic_moves_once_triggered_and_leaves_at_the_end():
 
 
 def test_idm_stops_behind_a_broken_down_car():
-    world = _world(load_scenario("s1", {"map": {"n_blocks": 3}, "traffic": {"density": 0.0}}))
+    world = _world(load_scenario("s1", {"map": {"n_blocks": 3},
+                                        "traffic": {"density": 0.0, "lane_change": False}}))
     centers, headings = world.road.route_pose(np.array([0]), np.array([100.0]))
     world.obstacles = Obstacles(centers=centers, headings=headings, lengths=np.array([4.5]),
                                 widths=np.array([1.9]), lane=np.array([0]),
                                 route_s=np.array([100.0]), kinds=["broken_down"])
     traffic = world.traffic
-    traffic.lane, traffic.route_s = np.array([0]), np.array([40.0])
-    traffic.speed, traffic.active = np.array([8.0]), np.array([True])
-    traffic.trigger_s = np.array([0.0])
+    traffic.place(np.array([0]), np.array([40.0]), speed=np.array([8.0]),
+                  active=np.array([True]), trigger_s=np.array([0.0]), desired_speed=8.0,
+                  time_headway=1.5)
     for _ in range(400):
         traffic.step(0.1, 0.0, np.zeros(0, int), np.zeros(0), 0.0, world.obstacles)
     gap = 100.0 - traffic.route_s[0]   # centre to centre, as highway-env's IDM measures it
