@@ -100,31 +100,23 @@ def test_the_ego_is_a_vehicle_that_mobil_sees():
     assert world.traffic.lane[0] == 0
 
 
-def _side_by_side_share(overrides):
-    """Mean share of moving vehicles that drive level with one in the next lane, same speed."""
-    world = World(load_scenario("s5", {"traffic": overrides}), 100_003, np.random.default_rng(3))
-    driver, shares = PurePursuitDriver(), []
-    for _ in range(3000):
-        result = world.step(driver.act(world.frame()))
-        traffic = world.traffic
-        moving = np.flatnonzero(traffic.active & (traffic.speed > 1.0))
-        if len(moving) >= 4:
-            lane, s, v = traffic.lane[moving], traffic.route_s[moving], traffic.speed[moving]
-            beside = ((np.abs(lane[:, None] - lane[None, :]) == 1)
-                      & (np.abs(s[:, None] - s[None, :]) < 5.0)
-                      & (np.abs(v[:, None] - v[None, :]) < 0.3))
-            shares.append(beside.any(axis=1).mean())
-        if result.outcome:
-            break
-    assert len(shares) > 300
-    return float(np.mean(shares))
+def _level_pair_spread(**traffic):
+    """How far apart two vehicles that start level in adjacent lanes are after 20 s [m]."""
+    drawn = World(load_scenario("s5", {"traffic": traffic}), 100_000,
+                  np.random.default_rng(0)).traffic     # two vehicles' drawn IDM parameters
+    world = _road("Straight", **traffic)
+    world.traffic.place(np.array([0, 1]), np.array([10.0, 10.0]), speed=np.zeros(2),
+                        active=np.ones(2, bool), trigger_s=np.zeros(2),
+                        desired_speed=drawn.desired_speed[:2],
+                        time_headway=drawn.time_headway[:2])
+    _run(world, _none(world), 200)
+    return abs(float(np.diff(world.traffic.route_s)[0]))
 
 
-def test_walls_dissolve_on_an_s5_map():
-    """Identical IDM drivers without lane changes drive as walls; ours do not."""
-    walls = _side_by_side_share({"lane_change": False, "speed_spread": 0.0,
-                                 "headway_spread": 0.0})
-    assert _side_by_side_share({}) < 0.5 * walls
+def test_walls_dissolve():
+    """Identical IDM drivers that start side by side stay so; ours drift apart."""
+    assert _level_pair_spread(speed_spread=0.0, headway_spread=0.0) < 1e-9
+    assert _level_pair_spread() > 2 * CHANGE_CLEARANCE
 
 
 def test_per_vehicle_idm_parameters_spread_around_the_means():
