@@ -76,6 +76,7 @@ class ArlDrivingEnv(gym.Env):
         self.observation_space = gym.spaces.Box(0.0, 1.0, (self.layout.size,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.world: World | None = None
+        self._frame: Frame | None = None
         self._renderer = None
         self._episode_reward = 0.0
 
@@ -91,7 +92,7 @@ class ArlDrivingEnv(gym.Env):
         self._episode_reward = 0.0
         if self._renderer is not None:
             self._renderer.set_world(self.world)
-        frame = self.world.frame()
+        frame = self._frame = self.world.frame()
         return build_observation(frame, self.layout), self._info(frame, None)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
@@ -103,15 +104,18 @@ class ArlDrivingEnv(gym.Env):
                                "call reset()")
         result = self.world.step(validate_action(action))
         self._episode_reward += result.reward.total
-        frame = self.world.frame()
+        frame = self._frame = self.world.frame()
         return (build_observation(frame, self.layout), result.reward.total, result.terminated,
                 result.truncated, self._info(frame, result))
 
     def last_frame(self) -> Frame:
-        """The message contents of the current step (what the bridge would publish)."""
+        """The message contents of the current step (what the bridge would publish).
+
+        It is the frame the last observation was built from, not built again.
+        """
         if self.world is None:
             raise RuntimeError("last_frame() called before reset()")
-        return self.world.frame()
+        return self._frame
 
     def _info(self, frame: Frame, result: StepResult | None) -> dict:
         world = self.world

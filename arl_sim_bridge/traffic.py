@@ -137,7 +137,7 @@ class Traffic:
         self.time_headway = np.broadcast_to(time_headway, (n,)).astype(float)
         self.lateral = np.zeros(n)
         self.change_dir = np.zeros(n, dtype=int)  # direction of a lane change under way
-        self.since_decision = np.zeros(n)
+        self.since_decision = 0.0                 # MOBIL decides once a lane_change_interval
         self.ids = np.arange(n)
         self._update_poses()
 
@@ -222,8 +222,10 @@ class Traffic:
         self.active |= ego_progress >= self.trigger_s
         users, mine = self._road_users(ego_lanes, ego_route_s, ego_speed, stops)
         acc = self._follow(users, mine)  # also wakes leaders
-        if self.config.lane_change:
-            self.since_decision += dt
+        self.since_decision += dt
+        due = self.since_decision >= self.config.lane_change_interval - 1e-9
+        if self.config.lane_change and due:
+            self.since_decision = 0.0
             self._mobil(users, mine, acc, ego_progress)
         self._move_laterally(dt)
         speed = np.where(self.active, np.maximum(self.speed + acc * dt, 0.0), 0.0)
@@ -245,7 +247,7 @@ class Traffic:
             return
         keep = ~gone
         for name in ("lane", "route_s", "lateral", "speed", "active", "trigger_s",
-                     "desired_speed", "time_headway", "change_dir", "since_decision", "ids"):
+                     "desired_speed", "time_headway", "change_dir", "ids"):
             setattr(self, name, getattr(self, name)[keep])
 
     def _idm(self, vehicle: np.ndarray, speed: np.ndarray, gap: np.ndarray,
@@ -283,15 +285,17 @@ class Traffic:
 
     def _mobil(self, users: RoadUsers, mine: np.ndarray, acc: np.ndarray,
                ego_progress: float) -> None:
-        """Start MOBIL lane changes (highway-env's rule) for settled vehicles near the ego."""
+        """Start MOBIL lane changes (highway-env's rule) for settled vehicles near the ego.
+
+        Every vehicle near the ego decides on the same tick, once a ``lane_change_interval``
+        (highway-env's ``LANE_CHANGE_DELAY``, which it keeps per vehicle).
+        """
         config, k = self.config, self.road.lane_count
         ready = (self.active & (self.change_dir == 0)
-                 & (self.since_decision >= config.lane_change_interval)
                  & (np.abs(self.route_s - ego_progress) < config.mobil_radius))
         candidates = np.flatnonzero(ready)
         if len(candidates) == 0:
             return
-        self.since_decision[candidates] = 0.0
         own_entry = mine[candidates]  # the first len(self) entries are each vehicle's own lane
         best_gain = np.full(len(candidates), -np.inf)
         best_dir = np.zeros(len(candidates), dtype=int)

@@ -84,7 +84,7 @@ def test_mobil_refuses_a_change_that_makes_the_new_follower_brake_hard():
     # would have to brake far beyond 2 m/s^2.
     _place(world, [0, 0, 1], [50.0, 70.0, 35.0], [8.0, 2.0, 14.0], [8.0, 2.0, 14.0])
     world.traffic.step(0.1, 50.0, *NO_EGO, 0.0, _none(world))
-    world.traffic.since_decision[:] = 10.0
+    world.traffic.since_decision = 10.0
     world.traffic.step(0.1, 50.0, *NO_EGO, 0.0, _none(world))
     assert world.traffic.change_dir[0] == 0 and world.traffic.lane[0] == 0
 
