@@ -39,11 +39,10 @@ class TopDownRenderer:
             self.set_world(world)
         surface = self.surface
         surface.move_display_window_to(world.ego.position)
-        RoadGraphics.display(self.road, surface)
-        traffic = world.traffic
-        for position, heading, speed in zip(traffic.positions, traffic.headings, traffic.speed,
-                                            strict=True):
-            VehicleGraphics.display(Vehicle(self.road, position, heading, speed), surface,
+        RoadGraphics.display(self.road, surface)  # route and side lanes (ramps, junction arms)
+        # Road-less vehicles: drawing needs no lane, and a lane search per vehicle is slow.
+        for position, heading, speed in zip(*world.others(), strict=True):
+            VehicleGraphics.display(Vehicle(None, position, heading, speed), surface,
                                     offscreen=True)
         obstacles = world.obstacles
         for center, heading, length, width in zip(obstacles.centers, obstacles.headings,

@@ -16,7 +16,8 @@ from arl_planner.config import (
     named_file,
 )
 
-BLOCK_TYPES = ("Straight", "Curve", "InRamp", "OutRamp")
+BLOCK_TYPES = ("Straight", "Curve", "InRamp", "OutRamp", "Intersection", "TInterSection",
+               "Roundabout")
 
 
 @dataclass(frozen=True)

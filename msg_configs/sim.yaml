@@ -4,14 +4,21 @@
 name: default
 description: MetaDrive-style procedural map with IDM traffic
 map:
-  n_blocks: 6                 # blocks after the straight spawn block
-  block_types: [Curve, Straight, InRamp, OutRamp]
-  # MetaDrive's draw probabilities; renormalised over block_types
-  block_probabilities: {Curve: 0.3, Straight: 0.1, InRamp: 0.1, OutRamp: 0.1}
-  lanes: random               # 2, 3 or random (uniform in 2..3)
-  lane_width: 3.5             # metres, or random (uniform in 3.0..4.5)
-  first_block_length: 50.0    # the straight spawn block
-  max_block_retries: 20       # per block, before backtracking (MetaDrive's search)
+  n_blocks: 6                 # blocks after the straight spawn block (the paper's S1; MetaDrive's
+                              # default "map" is 3)
+  # MetaDrive's PG block types (metadrive/component/pgblock: curve.py, straight.py, ramp.py,
+  # intersection.py, t_intersection.py, roundabout.py)
+  block_types: [Curve, Straight, InRamp, OutRamp, Intersection, TInterSection, Roundabout]
+  # draw probabilities, renormalised over block_types (MetaDrive's
+  # PGBlockDistConfig.BLOCK_TYPE_DISTRIBUTION_V2, component/algorithm/blocks_prob_dist.py)
+  block_probabilities: {Curve: 0.3, Straight: 0.1, InRamp: 0.1, OutRamp: 0.1,
+                        Intersection: 0.15, TInterSection: 0.15, Roundabout: 0.1}
+  lanes: random               # 2, 3 or random (uniform in 2..3: BaseMap.MIN/MAX_LANE_NUM)
+  lane_width: 3.5             # metres, or random (uniform in 3.0..4.5: BaseMap.MIN/MAX_LANE_WIDTH;
+                              # 3.5 is MetaDrive's default lane_width)
+  first_block_length: 50.0    # the straight spawn block (MetaDrive's exit_length, 50)
+  max_block_retries: 20       # per block, before backtracking (MetaDrive's search; its
+                              # BIG.MAX_TRIAL is 5)
 traffic:
   density: 0.1                # fraction of a block's 10 m spawn slots filled (not the spawn block)
   slot_spacing: 10.0

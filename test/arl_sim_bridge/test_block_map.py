@@ -10,7 +10,7 @@ from arl_sim_bridge.block_map import (
     draw_block_type,
     generate_map,
 )
-from arl_sim_bridge.scenario import load_scenario
+from arl_sim_bridge.scenario import BLOCK_TYPES, load_scenario
 
 MAP = load_scenario("s5").map  # 7 blocks, random lanes: the hardest layout search
 
@@ -37,9 +37,9 @@ def test_lanes_continue_across_every_joint(seed):
 def test_blocks_do_not_overlap(seed):
     road = generate_map(MAP, seed)
     blocks = road.blocks
-    samples = [np.vstack([np.asarray(lane.position(s, 0.0))
-                          for edge in b.edges for lane in edge.lanes
-                          for s in np.linspace(0, lane.length, 20)]) for b in blocks]
+    lanes = [[x for edge in b.edges for x in edge.lanes] + list(b.side_lanes) for b in blocks]
+    samples = [np.vstack([np.asarray(lane.position(s, 0.0)) for lane in block_lanes
+                          for s in np.linspace(0, lane.length, 20)]) for block_lanes in lanes]
     for i in range(len(blocks)):
         for j in range(i + 2, len(blocks)):  # neighbours share a joint
             d = np.linalg.norm(samples[i][:, None] - samples[j][None], axis=2).min()
@@ -69,14 +69,17 @@ def test_block_types_follow_metadrive_probabilities():
     rng = np.random.default_rng(0)
     draws = [draw_block_type(MAP, rng) for _ in range(6000)]
     freq = {k: draws.count(k) / len(draws) for k in MAP.block_types}
-    assert freq["Curve"] == pytest.approx(0.5, abs=0.03)  # 0.3 / 0.6
-    for kind in ("Straight", "InRamp", "OutRamp"):
-        assert freq[kind] == pytest.approx(1 / 6, abs=0.03)
+    expected = {"Curve": 0.3, "Straight": 0.1, "InRamp": 0.1, "OutRamp": 0.1,
+                "Intersection": 0.15, "TInterSection": 0.15, "Roundabout": 0.1}
+    assert freq == pytest.approx(expected, abs=0.02)
+    ramps = load_scenario("s5", {"map": {"block_types": ["Curve", "InRamp"]}}).map
+    draws = [draw_block_type(ramps, rng) for _ in range(3000)]
+    assert draws.count("Curve") / len(draws) == pytest.approx(0.75, abs=0.03)  # renormalised
 
 
 def test_every_block_type_is_generated():
     kinds = {b.kind for s in range(30) for b in generate_map(MAP, s).blocks}
-    assert kinds == {"First", "Straight", "Curve", "InRamp", "OutRamp"}
+    assert kinds == {"First", *BLOCK_TYPES}
 
 
 def test_lane_table_matches_highway_env_lanes():
