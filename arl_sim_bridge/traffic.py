@@ -100,11 +100,14 @@ class Traffic:
         self.ramp_end = np.array([r[1] for r in ramps], dtype=float)
         self.ramp_merges = np.array([r[2] for r in ramps], dtype=bool)
         lanes, coords, triggers = [], [], []
-        for block in road.blocks[1:]:  # as in MetaDrive, none on the spawn block
+        for b, block in enumerate(road.blocks[1:], start=1):  # none on the spawn block
             first, last = road.route.index(block.edges[0]), road.route.index(block.edges[-1])
+            # As in MetaDrive, none inside a junction either.
+            inside = road.junction_span(b) if block.junction is not None else np.zeros((k, 2))
             slots = [(lane, x) for lane in range(k)
                      for x in np.arange(road.offsets[first, lane] + config.slot_spacing / 2,
-                                        road.offsets[last + 1, lane], config.slot_spacing)]
+                                        road.offsets[last + 1, lane], config.slot_spacing)
+                     if not inside[lane, 0] <= x < inside[lane, 1]]
             count = int(np.floor(config.density * len(slots)))
             ramp_slots = [(k, x) for start, end in zip(self.ramp_start, self.ramp_end, strict=True)
                           if road.offsets[first, k - 1] <= start < road.offsets[last + 1, k - 1]

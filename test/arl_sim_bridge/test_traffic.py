@@ -211,3 +211,13 @@ def test_traffic_is_deterministic_per_seed():
         return world.traffic.positions.copy()
 
     assert np.array_equal(run(7), run(7))
+
+
+def test_no_traffic_spawns_inside_a_junction():
+    config = load_scenario("s5", {"map": {"block_types": ["Intersection", "Roundabout"]}})
+    world = World(config, 3, np.random.default_rng(0))
+    road, traffic = world.road, world.traffic
+    assert len(traffic) > 20
+    for b in range(1, len(road.blocks)):
+        span = road.junction_span(b)[traffic.lane]
+        assert not ((traffic.route_s >= span[:, 0]) & (traffic.route_s < span[:, 1])).any()
