@@ -103,12 +103,13 @@ def test_the_ego_is_a_vehicle_that_mobil_sees():
 def _level_pair_spread(**traffic):
     """How far apart two vehicles that start level in adjacent lanes are after 20 s [m]."""
     drawn = World(load_scenario("s5", {"traffic": traffic}), 100_000,
-                  np.random.default_rng(0)).traffic     # two vehicles' drawn IDM parameters
+                  np.random.default_rng(0)).traffic
+    pair = [np.argmin(drawn.desired_speed), np.argmax(drawn.desired_speed)]  # as drawn
     world = _road("Straight", **traffic)
     world.traffic.place(np.array([0, 1]), np.array([10.0, 10.0]), speed=np.zeros(2),
                         active=np.ones(2, bool), trigger_s=np.zeros(2),
-                        desired_speed=drawn.desired_speed[:2],
-                        time_headway=drawn.time_headway[:2])
+                        desired_speed=drawn.desired_speed[pair],
+                        time_headway=drawn.time_headway[pair])
     _run(world, _none(world), 200)
     return abs(float(np.diff(world.traffic.route_s)[0]))
 
