@@ -229,7 +229,8 @@ class World:
                                             widths=obs.widths).any():
             return "crash_object"
         half_width = ego.WIDTH / 2
-        if local is None or min(local.left_border, local.right_border) < half_width:
+        off_lanes = local is None or min(local.left_border, local.right_border) < half_width
+        if off_lanes and not self._inside_junction(half_width):
             return "out_of_road"
         k = min(local.lane, self.road.lane_count - 1)
         if (local.route_s >= self.road.total_length[k] - self.scenario.reward.success_distance
@@ -239,6 +240,24 @@ class World:
         if self.steps >= episode.max_steps or 0 < episode.max_stall_steps <= self.stalled:
             return "timeout"
         return None
+
+    def _inside_junction(self, margin: float) -> bool:
+        """Whether the ego, ``margin`` from its centre, is on a junction's open area.
+
+        In MetaDrive a junction is covered by the lanes of every turn, so it is road all over;
+        here its route lanes are the only lanes, and this stands in for the rest: the disc
+        inside a 4-way or T junction's mouths, the ring of a roundabout.
+        """
+        block = self.road.blocks[self.road.route[self.local.edge].block]
+        junction = block.junction
+        if junction is None:
+            return False
+        distance = float(np.hypot(*(self.ego.position - junction.center)))
+        if block.kind == "Roundabout":
+            island = block.params["radius_inner"]
+            ring = island + self.road.lane_count * self.road.lane_width
+            return island + margin <= distance <= ring - margin
+        return distance <= junction.mouth - margin
 
     # --- publishing ------------------------------------------------------------------------
 

@@ -171,3 +171,34 @@ def test_standing_still_times_out_when_asked():
     moving.ego.speed = 5.0
     for _ in range(30):  # rolling along the lane is not a stall
         assert moving.step(np.array([0.0, 0.0])).outcome is None
+
+
+def _junction_world(kind):
+    config = load_scenario("s1", {"map": {"n_blocks": 1, "block_types": [kind], "lanes": 2},
+                                  "traffic": {"density": 0.0}})
+    world = _world(config, map_seed=1)
+    road, block = world.road, world.road.blocks[1]
+    first = int(road.first_edge[1])
+    position, _ = road.lanes.pose(road.lane_ids[first][[0]], np.array([1.0]))
+    world.ego.position = position[0]                       # just inside the junction
+    world.local = world._localise(first)
+    assert road.route[world.local.edge].block == 1
+    return world, block
+
+
+@pytest.mark.parametrize("kind", ["Intersection", "TInterSection"])
+def test_a_junction_is_road_all_over_its_open_area(kind):
+    world, block = _junction_world(kind)
+    world.ego.position = block.junction.center.copy()      # off the route lanes of a turn too
+    assert world._inside_junction(world.ego.WIDTH / 2)
+    world.ego.position = block.junction.center + np.array([block.junction.mouth + 3.0, 0.0])
+    assert not world._inside_junction(world.ego.WIDTH / 2)
+
+
+def test_a_roundabout_island_is_not_road():
+    world, block = _junction_world("Roundabout")
+    world.ego.position = block.junction.center.copy()
+    assert not world._inside_junction(world.ego.WIDTH / 2)
+    ring = block.params["radius_inner"] + world.road.lane_width
+    world.ego.position = block.junction.center + np.array([ring, 0.0])
+    assert world._inside_junction(world.ego.WIDTH / 2)
