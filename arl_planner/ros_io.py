@@ -338,7 +338,7 @@ def traffic_markers(world: Any, stamp_ns: int) -> MarkerArray:
     """Vehicles and objects of a :class:`~arl_sim_bridge.world.World`, as boxes."""
     markers = [_clear_all(stamp_ns)]
     centers, headings, lengths, widths = world.boxes()
-    n_vehicles = len(world.traffic)
+    n_vehicles = len(world.others()[0])
     for i, ((x, y), yaw, length, width) in enumerate(zip(centers.tolist(), headings.tolist(),
                                                          lengths.tolist(), widths.tolist(),
                                                          strict=True)):

@@ -39,6 +39,25 @@ _LANE_KEY = 1e7                          # sort key: lane * _LANE_KEY + route co
 EGO, STATIC = -1, -2                     # owners of road-user entries that are not traffic
 
 
+def idm_acceleration(speed: np.ndarray, desired_speed: np.ndarray, time_headway: np.ndarray,
+                     min_gap: float, gap: np.ndarray, leader_speed: np.ndarray) -> np.ndarray:
+    """highway-env's IDM acceleration; ``gap`` is centre to centre, ``inf`` without a leader."""
+    comfort, braking = IDMVehicle.COMFORT_ACC_MAX, -IDMVehicle.COMFORT_ACC_MIN
+    free = 1.0 - (speed / desired_speed) ** IDMVehicle.DELTA
+    wanted = (min_gap + speed * time_headway
+              + speed * (speed - leader_speed) / (2 * np.sqrt(comfort * braking)))
+    interaction = (np.maximum(wanted, 0.0) / np.maximum(gap, 0.1)) ** 2
+    acc = comfort * (free - interaction)  # never above comfort, so only the floor binds
+    return np.maximum(acc, -IDMVehicle.ACC_MAX)
+
+
+def draw_drivers(config: TrafficConfig, rng: np.random.Generator, n: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Each of ``n`` vehicles' desired speed [m/s] and time gap [s], around the means."""
+    speed = config.speed_kmh / 3.6 * (1 + config.speed_spread * rng.uniform(-1, 1, n))
+    return speed, config.time_headway * (1 + config.headway_spread * rng.uniform(-1, 1, n))
+
+
 @dataclass
 class Obstacles:
     """Static objects: oriented boxes with the lane they block (for IDM leaders)."""
@@ -99,6 +118,9 @@ class Traffic:
         self.ramp_start = np.array([r[0] for r in ramps], dtype=float)
         self.ramp_end = np.array([r[1] for r in ramps], dtype=float)
         self.ramp_merges = np.array([r[2] for r in ramps], dtype=bool)
+        # (J, K, 2): where the route crosses each junction, per lane (no lane changes there).
+        self.junctions = np.array([road.junction_span(b) for b, block in enumerate(road.blocks)
+                                   if block.junction is not None]).reshape(-1, k, 2)
         lanes, coords, triggers = [], [], []
         for b, block in enumerate(road.blocks[1:], start=1):  # none on the spawn block
             first, last = road.route.index(block.edges[0]), road.route.index(block.edges[-1])
@@ -120,13 +142,11 @@ class Traffic:
                     coords.append(pool[i][1])
                     triggers.append(road.offsets[first].min())
         n = len(lanes)
+        desired_speed, time_headway = draw_drivers(config, rng, n)
         self.place(np.array(lanes, dtype=int), np.array(coords, dtype=float),
                    speed=np.zeros(n), active=np.zeros(n, dtype=bool),
                    trigger_s=np.array(triggers, dtype=float) - config.trigger_distance,
-                   desired_speed=config.speed_kmh / 3.6
-                   * (1 + config.speed_spread * rng.uniform(-1, 1, n)),
-                   time_headway=config.time_headway
-                   * (1 + config.headway_spread * rng.uniform(-1, 1, n)))
+                   desired_speed=desired_speed, time_headway=time_headway)
 
     def place(self, lane: np.ndarray, route_s: np.ndarray, *, speed: np.ndarray,
               active: np.ndarray, trigger_s: np.ndarray, desired_speed: np.ndarray | float,
@@ -256,14 +276,9 @@ class Traffic:
     def _idm(self, vehicle: np.ndarray, speed: np.ndarray, gap: np.ndarray,
              leader_speed: np.ndarray, has_leader: np.ndarray) -> np.ndarray:
         """IDM acceleration of ``vehicle`` (traffic indices) at ``speed`` behind a leader."""
-        comfort = IDMVehicle.COMFORT_ACC_MAX
-        free = 1.0 - (speed / self.desired_speed[vehicle]) ** IDMVehicle.DELTA
-        wanted = (self.config.min_gap + speed * self.time_headway[vehicle]
-                  + speed * (speed - leader_speed)
-                  / (2 * np.sqrt(comfort * -IDMVehicle.COMFORT_ACC_MIN)))
-        interaction = np.where(has_leader,
-                               (np.maximum(wanted, 0.0) / np.maximum(gap, 0.1)) ** 2, 0.0)
-        return np.clip(comfort * (free - interaction), -IDMVehicle.ACC_MAX, IDMVehicle.ACC_MAX)
+        return idm_acceleration(speed, self.desired_speed[vehicle], self.time_headway[vehicle],
+                                self.config.min_gap, np.where(has_leader, gap, np.inf),
+                                leader_speed)
 
     def _ahead(self, users: RoadUsers, entry: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -290,11 +305,16 @@ class Traffic:
                ego_progress: float) -> None:
         """Start MOBIL lane changes (highway-env's rule) for settled vehicles near the ego.
 
+        Not in a junction, nor just before one.
+
         Every vehicle near the ego decides on the same tick, once a ``lane_change_interval``
         (highway-env's ``LANE_CHANGE_DELAY``, which it keeps per vehicle).
         """
         config, k = self.config, self.road.lane_count
-        ready = (self.active & (self.change_dir == 0)
+        span = self.junctions[:, np.minimum(self.lane, k - 1)]        # (J, N, 2)
+        in_junction = ((self.route_s >= span[..., 0] - CHANGE_CLEARANCE)
+                       & (self.route_s < span[..., 1])).any(axis=0)
+        ready = (self.active & (self.change_dir == 0) & ~in_junction
                  & (np.abs(self.route_s - ego_progress) < config.mobil_radius))
         candidates = np.flatnonzero(ready)
         if len(candidates) == 0:

@@ -15,6 +15,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from arl_planner.frame import Frame, Odometry, Scan
 from arl_sim_bridge.block_map import BlockMap, generate_map
 from arl_sim_bridge.geometry import boxes_overlap, ray_box_ranges
+from arl_sim_bridge.junction_traffic import JunctionTraffic
 from arl_sim_bridge.reward import RewardTerms, step_reward
 from arl_sim_bridge.scenario import ScenarioConfig, SensorConfig
 from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, Traffic, place_obstacles
@@ -98,6 +99,7 @@ class World:
                               max_speed=self.max_speed)
         self.traffic = Traffic(self.road, scenario.traffic, rng)
         self.obstacles = place_obstacles(self.road, scenario.objects, rng)
+        self.crossing = JunctionTraffic(self.road, scenario.traffic, rng)
         self.steps = 0
         self.stalled = 0  # consecutive steps below STALL_SPEED
         self.command = np.zeros(2)
@@ -172,7 +174,10 @@ class World:
         local = self._localise(self.local.edge)
         ego_lanes, ego_s = self._ego_on_lanes(local)
         progress_s = (local or self.local).route_s
-        self.traffic.step(self.dt, progress_s, ego_lanes, ego_s, self.ego.speed, self.obstacles)
+        self.traffic.step(self.dt, progress_s, ego_lanes, ego_s, self.ego.speed, self.obstacles,
+                          stops=self.crossing.stop_points())
+        self.crossing.step(self.dt, self.ego.position, self.ego.speed, progress_s,
+                           self.traffic.positions, self.traffic.speed)
         outcome = self._outcome(local)
         progress, lateral, width = 0.0, 0.0, self.road.lane_width
         if local is not None:
@@ -216,10 +221,10 @@ class World:
     def _outcome(self, local: Localisation | None) -> str | None:
         ego = self.ego
         mine = {"heading": ego.heading, "length": ego.LENGTH, "width": ego.WIDTH}
-        near = ((self.traffic.positions - ego.position) ** 2).sum(axis=1) < 100.0
-        if near.any() and boxes_overlap(ego.position, **mine,
-                                        centers=self.traffic.positions[near],
-                                        headings=self.traffic.headings[near],
+        positions, headings, _ = self.others()
+        near = ((positions - ego.position) ** 2).sum(axis=1) < 100.0
+        if near.any() and boxes_overlap(ego.position, **mine, centers=positions[near],
+                                        headings=headings[near],
                                         lengths=np.full(near.sum(), VEHICLE_LENGTH),
                                         widths=np.full(near.sum(), VEHICLE_WIDTH)).any():
             return "crash_vehicle"
@@ -276,18 +281,24 @@ class World:
     def others(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every other vehicle's position (N, 2), heading (N,) and speed (N,), highway-env frame.
 
-        The privileged view (the expert driver's): route traffic first, in ``traffic`` order.
+        The privileged view (the expert driver's): route traffic first, in ``traffic`` order,
+        then the junctions' cross traffic.
         """
-        return self.traffic.positions, self.traffic.headings, self.traffic.speed
+        traffic, crossing = self.traffic, self.crossing
+        if len(crossing) == 0:
+            return traffic.positions, traffic.headings, traffic.speed
+        return (np.vstack([traffic.positions, crossing.positions]),
+                np.concatenate([traffic.headings, crossing.headings]),
+                np.concatenate([traffic.speed, crossing.speed]))
 
     def boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """All vehicles' and objects' boxes (centres, headings, lengths, widths), REP 103."""
-        n = len(self.traffic)
-        centers, headings = to_rep103(np.vstack([self.traffic.positions, self.obstacles.centers]),
-                                      np.concatenate([self.traffic.headings,
-                                                      self.obstacles.headings]))
-        lengths = np.concatenate([np.full(n, VEHICLE_LENGTH), self.obstacles.lengths])
-        widths = np.concatenate([np.full(n, VEHICLE_WIDTH), self.obstacles.widths])
+        positions, headings, _ = self.others()
+        n, obstacles = len(positions), self.obstacles
+        centers, headings = to_rep103(np.vstack([positions, obstacles.centers]),
+                                      np.concatenate([headings, obstacles.headings]))
+        lengths = np.concatenate([np.full(n, VEHICLE_LENGTH), obstacles.lengths])
+        widths = np.concatenate([np.full(n, VEHICLE_WIDTH), obstacles.widths])
         return centers, headings, lengths, widths
 
     def _lidar(self, origin: np.ndarray, yaw: float) -> Scan:

@@ -202,3 +202,15 @@ def test_a_roundabout_island_is_not_road():
     ring = block.params["radius_inner"] + world.road.lane_width
     world.ego.position = block.junction.center + np.array([ring, 0.0])
     assert world._inside_junction(world.ego.WIDTH / 2)
+
+
+def test_cross_traffic_is_seen_and_can_be_hit():
+    config = load_scenario("s5", {"map": {"block_types": ["Intersection"]}})
+    world = _world(config, map_seed=2)
+    crossing = world.crossing
+    assert len(crossing) > 0
+    centers, _, _, _ = world.boxes()
+    assert len(centers) == len(world.traffic) + len(crossing) + len(world.obstacles.kinds)
+    world.ego.position = crossing.positions[0].copy()          # right on a crossing car
+    world.ego.heading = float(crossing.headings[0])
+    assert world._outcome(world._localise(world.local.edge)) == "crash_vehicle"
