@@ -98,7 +98,7 @@ def test_markers_draw_lanes_edges_vehicles_and_objects() -> None:
     assert {m.ns for m in road.markers[1:]} == {"lanes", "road_edges_left", "road_edges_right"}
     assert all(len(m.points) >= 2 for m in road.markers[1:])
     kinds = [m.ns for m in traffic.markers[1:]]
-    assert kinds.count("vehicles") == len(world.traffic) and "objects" in kinds
+    assert kinds.count("vehicles") == len(world.others()[0]) and "objects" in kinds
 
 
 def test_every_topic_has_a_valid_qos() -> None:
