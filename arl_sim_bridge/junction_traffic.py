@@ -10,8 +10,8 @@ leave at its end.
 Yielding, in the manner of MetaDrive's IDM traffic (which brakes for whatever is in its path):
 
 - A crossing vehicle stops before its path enters the junction while the ego or a route vehicle
-  is inside the junction's conflict area (a disc) or due there within ``GAP_TIME``, unless it is
-  too close to stop comfortably (it is committed and goes).
+  is inside the junction (its route coordinate within the junction's span) or due there within
+  ``GAP_TIME``, unless it is too close to stop comfortably (it is committed and goes).
 - Inside, it brakes for the ego when the ego stands in its lane ahead.
 - The route traffic yields to crossing vehicles in the junction: :meth:`JunctionTraffic.
   stop_points` gives standing leaders at the junction's mouth on every route lane.
@@ -21,7 +21,7 @@ sections), so crossing vehicles do not yield to one another. The cost of a step 
 array operations over the crossing vehicles, and nothing while none of them is triggered.
 
 In a world step: ``traffic.step(..., stops=junction_traffic.stop_points())``, then
-``junction_traffic.step(dt, ego.position, ego.speed, progress, traffic.positions,
+``junction_traffic.step(dt, ego.position, ego.speed, progress, traffic.lane, traffic.route_s,
 traffic.speed)``; crash checks, the lidar and drawing take ``positions`` and ``headings`` of
 both (crossing vehicles have ``traffic.VEHICLE_LENGTH`` x ``VEHICLE_WIDTH`` boxes).
 """
@@ -69,9 +69,9 @@ class JunctionTraffic:
         self.center = np.array([junction.center for _, junction in junctions]).reshape(-1, 2)
         self.radius = np.array([junction.radius for _, junction in junctions])
         self._watch_radius2 = (self.radius + VEHICLE_LENGTH) ** 2  # the ego near the area
-        self.toward_exit = np.array([_exit_side(road, b) for b, _ in junctions]).reshape(-1, 2)
-        self.stop_s = np.array([road.junction_span(b)[:, 0] for b, _ in junctions]
-                               ).reshape(-1, road.lane_count)
+        # (J, K, 2): where the route enters and leaves each junction, per lane.
+        self.span = np.array([road.junction_span(b) for b, _ in junctions]
+                             ).reshape(-1, road.lane_count, 2)
         trigger = np.array([road.offsets[road.first_edge[b]].min() for b, _ in junctions])
         # Per path and per lane of every path (one table): where lanes start and what follows.
         self.lanes = LaneTable([lane for _, c in crossings for lane in c.lanes])
@@ -120,15 +120,17 @@ class JunctionTraffic:
     # --- stepping --------------------------------------------------------------------------
 
     def step(self, dt: float, ego_position: np.ndarray, ego_speed: float, ego_route_s: float,
-             route_positions: np.ndarray, route_speeds: np.ndarray) -> None:
+             route_lanes: np.ndarray, route_s: np.ndarray, route_speeds: np.ndarray) -> None:
         """Advance every triggered vehicle by ``dt``, yielding as the module describes.
 
         Args:
             dt: Time step [s].
             ego_position: (2,) ego position, highway-env frame.
             ego_speed: Ego speed [m/s].
-            ego_route_s: Route coordinate of the ego (its progress), for triggering.
-            route_positions: (M, 2) positions of the route traffic.
+            ego_route_s: Route coordinate of the ego (its progress), for triggering and
+                yielding.
+            route_lanes: (M,) lanes of the route traffic (``Traffic.lane``).
+            route_s: (M,) their route coordinates.
             route_speeds: (M,) their speeds [m/s].
         """
         if len(self) == 0:
@@ -142,7 +144,9 @@ class JunctionTraffic:
         stopping = to_mouth - self.config.min_gap >= self.speed ** 2 * _STOP_DISTANCE
         wait = (to_mouth > 0) & (to_mouth < gap) & stopping
         if wait.any():
-            wait &= self._busy(np.concatenate([ego_position[None], route_positions]),
+            k = self.span.shape[1]
+            wait &= self._busy(np.concatenate([[0], np.minimum(route_lanes, k - 1)]),
+                               np.concatenate([[ego_route_s], route_s]),
                                np.concatenate([[ego_speed], route_speeds]))[self.junction]
             gap = np.where(wait, to_mouth, gap)
             leader_speed = np.where(wait, 0.0, leader_speed)
@@ -163,8 +167,6 @@ class JunctionTraffic:
         if not keep.all():
             for name in _STATE:
                 setattr(self, name, getattr(self, name)[keep])
-        while (on := self.s >= self.lane_end[self.lane]).any():
-            self.lane = np.where(on, self.next_lane[self.lane], self.lane)
         self._update_poses()
         half = VEHICLE_LENGTH / 2
         self._occupied[:] = False
@@ -183,17 +185,17 @@ class JunctionTraffic:
         speed[:-1] = np.where(same, self.speed[1:], 0.0)
         return gap, speed
 
-    def _busy(self, positions: np.ndarray, speeds: np.ndarray) -> np.ndarray:
-        """(J,) whether anyone of ``positions`` is in a junction's area or due there soon.
+    def _busy(self, lanes: np.ndarray, route_s: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        """(J,) whether any road user on the route is in a junction or due there soon.
 
-        Someone outside is due when the route has not yet brought it past the junction (it
-        is nearer the approach's mouth than the exit's) and it is ``GAP_TIME`` from the area.
+        Measured along the route, so a road user that passes close to a junction without
+        taking it (a curve beside it, say) never holds its cross traffic up.
         """
-        rel = positions[:, None, :] - self.center[None, :, :]           # (M, J, 2)
-        outside = np.sqrt((rel ** 2).sum(axis=2)) - self.radius          # (M, J)
-        coming = np.einsum("mjd,jd->mj", rel, self.toward_exit) < 0
-        due = (outside < 0) | (coming & (outside < GAP_TIME * speeds[:, None]))
-        return due.any(axis=0)
+        half = VEHICLE_LENGTH / 2
+        start, end = self.span[:, lanes, 0], self.span[:, lanes, 1]           # (J, M)
+        inside = (route_s + half >= start) & (route_s - half <= end)
+        due = (route_s < start) & (start - route_s - half <= GAP_TIME * speeds)
+        return (inside | due).any(axis=1)
 
     def _gap_to(self, point: np.ndarray, vehicles: np.ndarray) -> np.ndarray:
         """Distance along their path from ``vehicles`` to ``point`` where it lies in their lane
@@ -208,6 +210,8 @@ class JunctionTraffic:
         return np.where(seen, along, np.inf).reshape(2, -1).min(axis=0)
 
     def _update_poses(self) -> None:
+        while (on := self.s >= self.lane_end[self.lane]).any():  # onto the path's next lane
+            self.lane = np.where(on, self.next_lane[self.lane], self.lane)
         self.positions, self.headings = self.lanes.pose(self.lane,
                                                         self.s - self.lane_start[self.lane])
 
@@ -218,16 +222,5 @@ class JunctionTraffic:
         lane gets a standing leader at the mouth where the route enters that junction
         (``Traffic.step``'s ``stops``); a route vehicle already past it drives on.
         """
-        route_s = self.stop_s[self._occupied]
+        route_s = self.span[self._occupied, :, 0]
         return np.tile(np.arange(route_s.shape[1]), len(route_s)), route_s.ravel()
-
-
-def _exit_side(road: BlockMap, b: int) -> np.ndarray:
-    """Direction from block ``b``'s approach mouth to its exit mouth (unit vectors' difference).
-
-    A point ``p`` is on the approach's side of the junction where ``(p - center) . it < 0``.
-    """
-    block = road.blocks[b]
-    exit_lane = block.edges[block.junction.edges].lanes[0]
-    heading = block.junction.heading
-    return exit_lane.direction + np.array([np.cos(heading), np.sin(heading)])

@@ -177,7 +177,7 @@ class World:
         self.traffic.step(self.dt, progress_s, ego_lanes, ego_s, self.ego.speed, self.obstacles,
                           stops=self.crossing.stop_points())
         self.crossing.step(self.dt, self.ego.position, self.ego.speed, progress_s,
-                           self.traffic.positions, self.traffic.speed)
+                           self.traffic.lane, self.traffic.route_s, self.traffic.speed)
         outcome = self._outcome(local)
         progress, lateral, width = 0.0, 0.0, self.road.lane_width
         if local is not None:

@@ -9,7 +9,7 @@ from arl_sim_bridge.scenario import load_scenario
 from arl_sim_bridge.traffic import VEHICLE_LENGTH, Traffic, place_obstacles
 
 FAR = np.array([-1e4, 0.0])
-NOBODY = (np.zeros((0, 2)), np.zeros(0))
+NOBODY = (np.zeros(0, dtype=int), np.zeros(0), np.zeros(0))   # no route traffic
 
 
 def _config(kind, density):
@@ -74,7 +74,8 @@ def test_a_crossing_vehicle_waits_while_the_ego_is_inside_and_goes_once_clear():
     road, traffic = _traffic(density=1.0)
     junction = road.blocks[1].junction
     waiting = _before_mouth(traffic)
-    _step(traffic, 200, ego=junction.center)
+    inside = road.junction_span(1).mean()                # the ego's route coordinate
+    _step(traffic, 200, ego=junction.center, progress=inside)
     assert not _in_junction(traffic).any()
     stopped = _before_mouth(traffic)
     assert stopped.sum() == waiting.sum() and not traffic.speed[stopped].any()
@@ -85,17 +86,28 @@ def test_a_crossing_vehicle_waits_while_the_ego_is_inside_and_goes_once_clear():
 
 def test_crossing_vehicles_wait_for_a_vehicle_due_in_the_area_not_for_one_leaving():
     road, traffic = _traffic(density=1.0)
-    junction, radius = road.blocks[1].junction, road.blocks[1].junction.radius
-    exit_lane = road.route[-1].lanes[0]
-    approach = junction.center - (radius + 10.0) * np.array([np.cos(junction.heading),
-                                                             np.sin(junction.heading)])
-    speed = 20.0 / GAP_TIME  # 10 m from the area at 6.7 m/s: due in 1.5 s
-    coming = (approach[None], np.array([speed]))
+    start, end = road.junction_span(1)[0]
+    speed = 20.0 / GAP_TIME  # 10 m from the junction at 6.7 m/s: due in 1.5 s
+    coming = (np.zeros(1, dtype=int), np.array([start - 10.0]), np.array([speed]))
     _step(traffic, 150, others=coming)
     assert not _in_junction(traffic).any()
-    leaving = (np.asarray(exit_lane.position(10.0, 0.0))[None], np.array([speed]))
+    leaving = (np.zeros(1, dtype=int), np.array([end + 10.0]), np.array([speed]))
     _step(traffic, 40, others=leaving)
     assert _in_junction(traffic).any()
+
+
+def test_a_road_user_beside_a_junction_but_not_taking_it_holds_nobody_up():
+    road, traffic = _traffic(density=1.0)
+    traffic.active[:] = True
+    entered = False
+    junction = road.blocks[1].junction
+    # Just outside the junction and driving towards it in space, far before it on the route.
+    near = junction.center - (junction.radius + 3.0) * np.array([np.cos(junction.heading),
+                                                                 np.sin(junction.heading)])
+    for _ in range(100):
+        _step(traffic, 1, ego=near, ego_speed=8.0, progress=-1e3)
+        entered |= bool(_in_junction(traffic).any())
+    assert entered
 
 
 def test_stop_points_stand_at_the_mouth_while_a_crossing_vehicle_is_inside():
@@ -161,10 +173,21 @@ def test_route_traffic_and_crossing_vehicles_take_turns(seed):
     for _ in range(600):
         stops = crossing.stop_points()
         route.step(0.1, 1e9, np.zeros(0, dtype=int), np.zeros(0), 0.0, objects, stops=stops)
-        crossing.step(0.1, FAR, 0.0, 1e9, route.positions, route.speed)
+        crossing.step(0.1, FAR, 0.0, 1e9, route.lane, route.route_s, route.speed)
         if len(route):
             in_junction = start <= route.route_s[0] <= end
             assert not (in_junction and _in_junction(crossing).any())
             waited |= bool(len(stops[0])) and route.speed[0] == 0.0
             passed |= route.route_s[0] > end
     assert waited and passed and len(crossing) == 0
+
+
+@pytest.mark.parametrize("kind", ["Intersection", "Roundabout"])
+def test_parked_vehicles_stand_on_their_paths(kind):
+    """Before they are triggered too, wherever along their path they were placed."""
+    road, traffic = _traffic(kind, density=1.0)
+    crossings = road.blocks[1].junction.crossings
+    assert (traffic.s > crossings[0].lanes[0].length).any()   # some beyond the first lane
+    for path, s, position in zip(traffic.path, traffic.s, traffic.positions, strict=True):
+        lane, local = _lane_at(crossings[path], s)
+        assert np.allclose(lane.position(local, 0.0), position, atol=1e-6)
