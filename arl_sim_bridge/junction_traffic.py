@@ -119,13 +119,14 @@ class JunctionTraffic:
 
     # --- stepping --------------------------------------------------------------------------
 
-    def step(self, dt: float, ego_position: np.ndarray, ego_speed: float, ego_route_s: float,
+    def step(self, dt: float, ego_outline: np.ndarray, ego_speed: float, ego_route_s: float,
              route_lanes: np.ndarray, route_s: np.ndarray, route_speeds: np.ndarray) -> None:
         """Advance every triggered vehicle by ``dt``, yielding as the module describes.
 
         Args:
             dt: Time step [s].
-            ego_position: (2,) ego position, highway-env frame.
+            ego_outline: (P, 2) points of the ego's body, centre first (e.g. its centre and
+                corners), highway-env frame.
             ego_speed: Ego speed [m/s].
             ego_route_s: Route coordinate of the ego (its progress), for triggering and
                 yielding.
@@ -151,10 +152,10 @@ class JunctionTraffic:
             gap = np.where(wait, to_mouth, gap)
             leader_speed = np.where(wait, 0.0, leader_speed)
         # On its way through, brake for the ego where it stands in the lane ahead.
-        ego_in = ((self.center - ego_position) ** 2).sum(axis=1) < self._watch_radius2
+        ego_in = ((self.center - ego_outline[0]) ** 2).sum(axis=1) < self._watch_radius2
         watch = np.flatnonzero(ego_in[self.junction] & ~stopping & (self.s < self.mouth_out))
         if len(watch):
-            ego_gap = self._gap_to(ego_position, watch)
+            ego_gap = np.min([self._gap_to(point, watch) for point in ego_outline], axis=0)
             blocked = ego_gap < gap[watch]
             gap[watch] = np.where(blocked, ego_gap, gap[watch])
             leader_speed[watch] = np.where(blocked, 0.0, leader_speed[watch])  # it may cross
@@ -199,14 +200,14 @@ class JunctionTraffic:
 
     def _gap_to(self, point: np.ndarray, vehicles: np.ndarray) -> np.ndarray:
         """Distance along their path from ``vehicles`` to ``point`` where it lies in their lane
-        or the next one (within a vehicle width of the centre line), else ``inf``."""
+        or the next one (where their body would pass over it), else ``inf``."""
         lane = self.lane[vehicles]
         ids = np.concatenate([lane, self.next_lane[lane]])
         s, lat = self.lanes.local(ids, point)
         along = s + self.lane_start[ids] - np.tile(self.s[vehicles], 2)
         real = np.concatenate([np.ones(len(lane), dtype=bool), ids[len(lane):] != lane])
-        seen = real & (s >= 0) & (s <= self.lanes.length[ids]) & (np.abs(lat) < VEHICLE_WIDTH) \
-            & (along > 0)
+        over = np.abs(lat) < VEHICLE_WIDTH / 2 + 0.3
+        seen = real & (s >= 0) & (s <= self.lanes.length[ids]) & over & (along > 0)
         return np.where(seen, along, np.inf).reshape(2, -1).min(axis=0)
 
     def _update_poses(self) -> None:

@@ -35,6 +35,8 @@ BROKEN_DOWN_SIZE = (4.5, 1.9)
 CONE_SIZE = (0.4, 0.4)
 WAKE_DISTANCE = 50.0
 CHANGE_CLEARANCE = VEHICLE_LENGTH + 1.0  # a lane change needs this much room, centre to centre
+MAX_CHANGE_ANGLE = np.deg2rad(15.0)      # a lane change heads at most this far off the lane
+CRAWL = 0.5                              # sideways speed of a lane change at a standstill [m/s]
 _LANE_KEY = 1e7                          # sort key: lane * _LANE_KEY + route coordinate
 EGO, STATIC = -1, -2                     # owners of road-user entries that are not traffic
 
@@ -173,8 +175,8 @@ class Traffic:
         self.positions, headings = self.road.route_pose(np.minimum(self.lane, k - 1),
                                                         self.route_s,
                                                         self.lateral + ramp * width)
-        rate = self.change_dir * width / self.config.lane_change_duration
-        self.headings = headings + np.arctan2(rate, np.maximum(self.speed, 1.0))
+        swing = np.arctan2(self._lateral_rate(), self.speed)
+        self.headings = headings + np.clip(swing, -MAX_CHANGE_ANGLE, MAX_CHANGE_ANGLE)
 
     # --- road users ------------------------------------------------------------------------
 
@@ -375,13 +377,20 @@ class Traffic:
         after = self._idm(who, f_speed, gap_me + gap_next, next_speed, has_next)
         return np.where(is_vehicle, after - before, 0.0)
 
+    def _lateral_rate(self) -> np.ndarray:
+        """Sideways speed of each vehicle [m/s]: one lane per ``lane_change_duration``, slower
+        where that would head more than ``MAX_CHANGE_ANGLE`` off the lane, and at least
+        ``CRAWL`` (a car that stopped mid-change edges over; its box turns no further)."""
+        rate = np.minimum(self.road.lane_width / self.config.lane_change_duration,
+                          np.maximum(self.speed * np.tan(MAX_CHANGE_ANGLE), CRAWL))
+        return self.change_dir * rate
+
     def _move_laterally(self, dt: float) -> None:
-        """Move changing vehicles towards their new lane's centre at one lane per duration."""
+        """Move changing vehicles towards their new lane's centre."""
         changing = self.change_dir != 0
         if not changing.any():
             return
-        step = self.change_dir * self.road.lane_width * dt / self.config.lane_change_duration
-        lateral = self.lateral + step
+        lateral = self.lateral + self._lateral_rate() * dt
         done = changing & (np.sign(lateral) == self.change_dir)
         self.lateral = np.where(done, 0.0, np.where(changing, lateral, self.lateral))
         self.change_dir = np.where(done, 0, self.change_dir)

@@ -14,7 +14,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from arl_planner.frame import Frame, Odometry, Scan
 from arl_sim_bridge.block_map import BlockMap, generate_map
-from arl_sim_bridge.geometry import boxes_overlap, ray_box_ranges
+from arl_sim_bridge.geometry import box_corners, boxes_overlap, ray_box_ranges
 from arl_sim_bridge.junction_traffic import JunctionTraffic
 from arl_sim_bridge.reward import RewardTerms, step_reward
 from arl_sim_bridge.scenario import ScenarioConfig, SensorConfig
@@ -176,7 +176,11 @@ class World:
         progress_s = (local or self.local).route_s
         self.traffic.step(self.dt, progress_s, ego_lanes, ego_s, self.ego.speed, self.obstacles,
                           stops=self.crossing.stop_points())
-        self.crossing.step(self.dt, self.ego.position, self.ego.speed, progress_s,
+        outline = np.vstack([self.ego.position[None],
+                             box_corners(self.ego.position[None], headings=[self.ego.heading],
+                                         lengths=[self.ego.LENGTH],
+                                         widths=[self.ego.WIDTH])[0]])
+        self.crossing.step(self.dt, outline, self.ego.speed, progress_s,
                            self.traffic.lane, self.traffic.route_s, self.traffic.speed)
         outcome = self._outcome(local)
         progress, lateral, width = 0.0, 0.0, self.road.lane_width

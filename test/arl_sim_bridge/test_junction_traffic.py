@@ -25,7 +25,7 @@ def _traffic(kind="Intersection", density=0.5, seed=0, rng=0):
 
 def _step(traffic, steps, ego=FAR, ego_speed=0.0, others=NOBODY, progress=1e9):
     for _ in range(steps):
-        traffic.step(0.1, ego, ego_speed, progress, *others)
+        traffic.step(0.1, np.atleast_2d(ego), ego_speed, progress, *others)
 
 
 def _before_mouth(traffic):
@@ -142,6 +142,21 @@ def test_a_crossing_vehicle_brakes_for_the_ego_in_its_lane():
     assert (traffic.speed[traffic.path == path] < 0.5).any()
 
 
+def test_a_crossing_vehicle_brakes_for_the_ego_nose_in_its_lane():
+    """The ego's centre beside the lane, its front corner over it: that is in the way."""
+    road, traffic = _traffic(density=1.0)
+    _step(traffic, 60)
+    inside = np.flatnonzero(_in_junction(traffic))
+    target = inside[np.argmin(traffic.s[inside])]
+    crossing = road.blocks[1].junction.crossings[traffic.path[target]]
+    lane, local = _lane_at(crossing, traffic.s[target] + 12.0)
+    outline = np.array([lane.position(local, 3.0), lane.position(local, 0.5)])
+    path = traffic.path[target]
+    for _ in range(100):
+        _step(traffic, 1, ego=outline)
+    assert (traffic.speed[traffic.path == path] < 0.5).any()
+
+
 def test_cross_traffic_is_deterministic():
     def run(rng):
         _, traffic = _traffic("Roundabout", rng=rng)
@@ -173,7 +188,7 @@ def test_route_traffic_and_crossing_vehicles_take_turns(seed):
     for _ in range(600):
         stops = crossing.stop_points()
         route.step(0.1, 1e9, np.zeros(0, dtype=int), np.zeros(0), 0.0, objects, stops=stops)
-        crossing.step(0.1, FAR, 0.0, 1e9, route.lane, route.route_s, route.speed)
+        crossing.step(0.1, FAR[None], 0.0, 1e9, route.lane, route.route_s, route.speed)
         if len(route):
             in_junction = start <= route.route_s[0] <= end
             assert not (in_junction and _in_junction(crossing).any())

@@ -222,3 +222,15 @@ def test_no_traffic_spawns_inside_a_junction():
     for b in range(1, len(road.blocks)):
         span = road.junction_span(b)[traffic.lane]
         assert not ((traffic.route_s >= span[:, 0]) & (traffic.route_s < span[:, 1])).any()
+
+
+def test_a_lane_change_never_swings_a_car_far_off_its_lane():
+    """At a standstill a car waits in place; moving, it heads at most 15 degrees off the lane."""
+    world = _road("Straight")
+    obstacles = _stopped_car(world, 0, 40.0)
+    _place(world, [0], [30.0], [0.0], [8.0])
+    lane_heading = world.traffic.headings[0]
+    swing = []
+    _run(world, obstacles, 100, lambda t: swing.append(abs(t.headings[0] - lane_heading)))
+    assert world.traffic.lane[0] == 1                       # it did change lane
+    assert max(swing) <= np.deg2rad(15.0) + 1e-9

@@ -1,0 +1,511 @@
+"""An expert driver with privileged access to the simulator: gap acceptance, IDM, pure pursuit.
+
+It is **not a learned policy**, and it is not limited to what a policy observes: it reads the
+simulator's privileged state, the route and every lane of the map, every other vehicle
+(:meth:`World.others`), every static object and the ego's exact pose. It proves that a scenario
+can be driven and gives learned policies an upper reference. It drives within the ego's own
+limits: the scenario's acceleration, braking and steering angle, and the top speed.
+
+Each step, in highway-env's frame (y down, headings clockwise, lateral offsets > 0 right):
+
+1. **Lane choice** among the ego's through lane and its neighbours (never a ramp lane, which
+   ends; from a ramp lane it merges left): MOBIL's incentive, the IDM acceleration the ego would
+   have in the lane against the current one (threshold and cooldown against dithering), and its
+   safety criterion: room ahead and behind, and how hard the new follower would have to brake.
+   No change starts in or just before a junction that cross traffic is in or due at.
+2. **Corridor**: the chosen lane's centre line, reached along the path the steering takes there
+   (its linearised closed loop, see :func:`pursuit_offset`). A box that overlaps the corridor ahead
+   is a leader.
+3. **Speed**: IDM behind the nearest leader, behind the first point where a constant-velocity
+   prediction of another vehicle meets the ego on its corridor (crossing or cutting-in traffic)
+   and before the entry of a junction that cross traffic is in or due at (so that the ego need
+   not stop inside one), with a desired speed capped by the curvature ahead.
+4. **Steering**: pure pursuit of the rear axle on the chosen lane, in the lane's frame and on top
+   of the lane's own curvature (so that it cuts no corner), through highway-env's kinematic
+   bicycle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from arl_sim_bridge.block_map import BlockMap
+from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH
+from arl_sim_bridge.world import EgoVehicle, World
+
+SPACING = 1.0          # distance between corridor samples [m]
+BEHIND = 40.0          # corridor length behind the ego, where followers are looked for [m]
+FREE_GAP = np.inf      # the gap of an empty lane
+
+
+def _require_positive(owner: object, names: tuple[str, ...]) -> None:
+    """Refuse a parameter that is not a positive number, naming it and its value."""
+    for name in names:
+        value = getattr(owner, name)
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0):
+            raise ValueError(f"{type(owner).__name__}.{name} is {value!r}, expected a positive "
+                             "number")
+
+
+@dataclass(frozen=True)
+class Idm:
+    """Intelligent Driver Model parameters of the ego (gaps bumper to bumper)."""
+
+    time_headway: float = 1.0       # [s]
+    jam_gap: float = 9.0            # gap at a standstill; room to steer round a stopped car [m]
+    comfort_braking: float = 3.0    # [m/s^2]
+    delta: float = 4.0
+
+    def __post_init__(self) -> None:
+        _require_positive(self, ("time_headway", "jam_gap", "comfort_braking", "delta"))
+
+    def acceleration(self, speed: float, desired: float, max_acceleration: float,
+                     gap: np.ndarray, leader_speed: np.ndarray) -> np.ndarray:
+        """IDM acceleration behind each leader (``gap`` inf: none)."""
+        wanted = self.jam_gap + np.maximum(
+            0.0, speed * self.time_headway + speed * (speed - leader_speed)
+            / (2 * np.sqrt(max_acceleration * self.comfort_braking)))
+        interaction = (wanted / np.maximum(gap, 0.1)) ** 2
+        return max_acceleration * (1.0 - (speed / desired) ** self.delta - interaction)
+
+
+def pursuit_offset(d: np.ndarray, offset: float, heading_error: float,
+                   lookahead: float) -> np.ndarray:
+    """Lateral offset from a lane centre after ``d`` metres of :meth:`LaneView.pursuit`.
+
+    Linearised, its lateral error obeys ``e'' = -2 e / L^2 - 2 e' / L`` along the lane
+    (lookahead ``L``), so ``e(d) = exp(-x) (e0 cos x + (e0 + L psi0) sin x)`` with ``x = d / L``.
+    """
+    x = np.maximum(d, 0.0) / lookahead
+    return np.exp(-x) * (offset * np.cos(x) + (offset + lookahead * heading_error) * np.sin(x))
+
+
+def steering_for_curvature(curvature: float, length: float, max_steering: float) -> float:
+    """Command in [-1, 1] that drives the rear axle on a path of ``curvature``.
+
+    highway-env's ``Vehicle.step`` moves the centre at the slip angle
+    ``beta = arctan(tan(delta) / 2)`` to the heading and turns at ``v sin(beta) / (LENGTH / 2)``:
+    a bicycle whose rear axle, ``LENGTH / 2`` behind the centre, moves along the heading on a
+    path of curvature ``tan(delta) / LENGTH``. Signs are highway-env's (> 0 turns clockwise).
+    """
+    return float(np.clip(np.arctan(curvature * length) / max_steering, -1.0, 1.0))
+
+
+def wrap(angle: np.ndarray | float) -> np.ndarray:
+    """Angles wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class Boxes:
+    """Other vehicles and static objects near the ego, and where each will be.
+
+    ``future`` (T, N, 2) and ``future_heading`` (T, N) are the constant-velocity predictions at
+    the driver's prediction times: route traffic keeps its speed and lateral speed relative to
+    its lane (so it follows curves), any other vehicle keeps its velocity, objects stay.
+    ``free`` marks the vehicles off the route's lanes (cross traffic).
+    """
+
+    xy: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    half_length: np.ndarray
+    half_width: np.ndarray
+    future: np.ndarray
+    future_heading: np.ndarray
+    free: np.ndarray
+
+    @staticmethod
+    def near(world: World, radius: float, times: np.ndarray) -> Boxes:
+        """Every vehicle (:meth:`World.others`) and object within ``radius`` of the ego."""
+        xy, heading, speed = world.others()
+        road, objects = world.road, world.obstacles
+        n_route = len(world.traffic)  # others() lists the route traffic first
+        near = np.flatnonzero(((xy - world.ego.position) ** 2).sum(axis=1) < radius ** 2)
+        close = ((objects.centers - world.ego.position) ** 2).sum(axis=1) < radius ** 2
+        centers, object_headings = objects.centers[close], objects.headings[close]
+        route, free = near[near < n_route], near[near >= n_route]
+        t = times[:, None]
+        # Route traffic: constant speed along its lane (a ramp lane is beside lane K - 1); a
+        # vehicle drifting towards its lane's centre (changing lanes) stops there.
+        lane = np.minimum(world.traffic.lane[route], road.lane_count - 1)
+        shift = (world.traffic.lane[route] - lane) * road.lane_width
+        s = world.traffic.route_s[route]
+        centre, centre_heading = road.route_pose(lane, s, shift)
+        normal = np.column_stack([-np.sin(centre_heading), np.cos(centre_heading)])
+        lateral = ((xy[route] - centre) * normal).sum(axis=1)
+        slip = wrap(heading[route] - centre_heading)
+        along = s + speed[route] * np.cos(slip) * t
+        drift = speed[route] * np.sin(slip)
+        across = np.where(lateral * drift < 0,
+                          np.sign(lateral) * np.maximum(np.abs(lateral) - np.abs(drift) * t, 0.0),
+                          lateral + drift * t)
+        shape = along.shape
+        route_future, route_heading = road.route_pose(np.broadcast_to(lane, shape).ravel(),
+                                                      along.ravel(), (shift + across).ravel())
+        # Other vehicles: constant velocity; objects: where they are.
+        direction = np.column_stack([np.cos(heading[free]), np.sin(heading[free])])
+        free_future = xy[free] + speed[free, None] * direction * t[..., None]
+        steps, m = len(times), len(centers)
+        return Boxes(
+            xy=np.vstack([xy[route], xy[free], centers]),
+            heading=np.concatenate([heading[route], heading[free], object_headings]),
+            speed=np.concatenate([speed[route], speed[free], np.zeros(m)]),
+            half_length=np.concatenate([np.full(len(near), VEHICLE_LENGTH / 2),
+                                        objects.lengths[close] / 2]),
+            half_width=np.concatenate([np.full(len(near), VEHICLE_WIDTH / 2),
+                                       objects.widths[close] / 2]),
+            future=np.concatenate([route_future.reshape(*shape, 2), free_future,
+                                   np.broadcast_to(centers, (steps, m, 2))], axis=1),
+            future_heading=np.concatenate([route_heading.reshape(shape),
+                                           np.broadcast_to(heading[free], (steps, len(free))),
+                                           np.broadcast_to(object_headings, (steps, m))],
+                                          axis=1),
+            free=np.concatenate([np.zeros(len(route), bool), np.ones(len(free), bool),
+                                 np.zeros(m, bool)]))
+
+
+@dataclass(frozen=True)
+class Body:
+    """The ego's half extents and the lateral clearance it keeps this step [m]."""
+
+    half_length: float
+    half_width: float
+    margin: float
+
+
+@dataclass(frozen=True)
+class LaneView:
+    """The ego and the boxes seen along one lane's centre line.
+
+    Attributes:
+        d: Distances along the lane from the ego's projection, ``-BEHIND`` .. ahead [m].
+        xy, heading: Centre line samples at ``d`` (headings unwrapped).
+        curvature: The centre line's curvature at ``d`` (> 0 clockwise) [1/m].
+        rear, offset, heading_error: The ego's rear axle (which moves along the heading): its
+            distance along the lane [m], lateral offset from the centre line [m] and heading
+            minus the lane's [rad].
+        along, lateral: Every box's centre in the lane's coordinates (from the ego) [m].
+        half_along, half_across: Every box's half extents along and across the lane [m].
+        speed_along: Every box's speed along the lane [m/s].
+    """
+
+    d: np.ndarray
+    xy: np.ndarray
+    heading: np.ndarray
+    curvature: np.ndarray
+    rear: float
+    offset: float
+    heading_error: float
+    along: np.ndarray
+    lateral: np.ndarray
+    half_along: np.ndarray
+    half_across: np.ndarray
+    speed_along: np.ndarray
+
+    @staticmethod
+    def of(world: World, lane: int, ahead: float, boxes: Boxes) -> LaneView:
+        """Sample ``lane`` (``lane_count``: a ramp lane) around the ego, project ``boxes``."""
+        road, ego, edge = world.road, world.ego, world.local.edge
+        through = min(lane, road.lane_count - 1)   # a ramp lane runs beside the last one
+        shift = (lane - through) * road.lane_width
+        s, _ = road.lanes.local(road.through_ids[edge, [through]], ego.position)
+        d = np.arange(-BEHIND, ahead + SPACING, SPACING)
+        xy, heading = road.route_pose(np.full(len(d), through),
+                                      road.offsets[edge, through] + s[0] + d, shift)
+        heading = np.unwrap(heading)
+        axle = ego.position - ego.LENGTH / 2 * np.array([np.cos(ego.heading),
+                                                         np.sin(ego.heading)])
+        j = int(np.argmin(((xy - axle) ** 2).sum(axis=1)))
+        axle_delta = axle - xy[j]
+        nearest = np.argmin(((boxes.xy[:, None, :] - xy[None]) ** 2).sum(axis=2), axis=1) \
+            if len(boxes.xy) else np.zeros(0, dtype=int)
+        delta = boxes.xy - xy[nearest]
+        tangent = np.column_stack([np.cos(heading[nearest]), np.sin(heading[nearest])])
+        relative = boxes.heading - heading[nearest]
+        cos, sin = np.abs(np.cos(relative)), np.abs(np.sin(relative))
+        return LaneView(
+            d=d, xy=xy, heading=heading,
+            curvature=np.gradient(heading, SPACING),
+            rear=float(d[j] + axle_delta @ [np.cos(heading[j]), np.sin(heading[j])]),
+            offset=float(axle_delta @ [-np.sin(heading[j]), np.cos(heading[j])]),
+            heading_error=float(wrap(ego.heading - heading[j])),
+            along=d[nearest] + (delta * tangent).sum(axis=1),
+            lateral=delta[:, 1] * tangent[:, 0] - delta[:, 0] * tangent[:, 1],
+            half_along=boxes.half_length * cos + boxes.half_width * sin,
+            half_across=boxes.half_length * sin + boxes.half_width * cos,
+            speed_along=boxes.speed * np.cos(relative))
+
+    def pursuit(self, lookahead: float, lead: float) -> float:
+        """Rear-axle path curvature that steers onto the centre line: pure pursuit of the point
+        ``lookahead`` ahead in the lane's frame, on top of the line's own curvature ``lead``
+        metres ahead of the axle (linearised: ``-2 e / L^2 - 2 e' / L``)."""
+        alpha = np.arctan2(-self.offset, lookahead) - self.heading_error
+        bend = np.interp(self.rear + lead, self.d, self.curvature)
+        return float(bend + 2.0 * np.sin(alpha) / np.hypot(lookahead, self.offset))
+
+    def blocking(self, offset: np.ndarray, body: Body) -> np.ndarray:
+        """Boxes that the ego's body overlaps when it drives at ``offset`` (at ``d``).
+
+        The ego's lateral band is taken over the whole stretch where it is beside a box, so a
+        box is missed neither while the ego swings in front of it nor behind it.
+        """
+        reach = self.half_along + body.half_length
+        ends = np.stack([np.interp(self.along - reach, self.d, offset),
+                         np.interp(self.along + reach, self.d, offset)])
+        width = self.half_across + body.half_width + body.margin
+        return (self.lateral + width > ends.min(axis=0)) \
+            & (self.lateral - width < ends.max(axis=0)) & (self.along < self.d[-1])
+
+
+@dataclass(frozen=True)
+class Gaps:
+    """Nearest boxes ahead and behind in a corridor: bumper gaps [m] and speeds along it."""
+
+    ahead: float
+    ahead_speed: float
+    behind: float
+    behind_speed: float
+
+    @staticmethod
+    def of(view: LaneView, blocking: np.ndarray, body: Body) -> Gaps:
+        """The nearest of the ``blocking`` boxes on each side of the ego."""
+        bumper = np.abs(view.along) - view.half_along - body.half_length
+        front, back = blocking & (view.along > 0), blocking & (view.along <= 0)
+        i = np.flatnonzero(front)[np.argmin(view.along[front])] if front.any() else None
+        j = np.flatnonzero(back)[np.argmax(view.along[back])] if back.any() else None
+        return Gaps(FREE_GAP if i is None else float(bumper[i]),
+                    0.0 if i is None else float(max(view.speed_along[i], 0.0)),
+                    FREE_GAP if j is None else float(bumper[j]),
+                    0.0 if j is None else float(max(view.speed_along[j], 0.0)))
+
+
+@dataclass(frozen=True)
+class Junctions:
+    """The map's junctions: conflict discs and where the route enters and leaves them."""
+
+    center: np.ndarray   # (J, 2)
+    radius: np.ndarray   # (J,)
+    span: np.ndarray     # (J, K, 2) route coordinates in and out, per through lane
+
+    @staticmethod
+    def of(road: BlockMap) -> Junctions:
+        blocks = [b for b, block in enumerate(road.blocks) if block.junction is not None]
+        return Junctions(
+            center=np.array([road.blocks[b].junction.center for b in blocks]).reshape(-1, 2),
+            radius=np.array([road.blocks[b].junction.radius for b in blocks]),
+            span=np.array([road.junction_span(b) for b in blocks]).reshape(
+                -1, road.lane_count, 2))
+
+    def busy(self, boxes: Boxes) -> np.ndarray:
+        """(J,) whether moving cross traffic is in each junction's disc or predicted there (one
+        standing there is the corridor's business: waiting for it could wait for ever)."""
+        moving = boxes.free & (boxes.speed > 0.1)
+        where = np.concatenate([boxes.xy[moving][None], boxes.future[:, moving]])
+        inside = ((where[:, :, None] - self.center[None, None]) ** 2).sum(axis=3) \
+            < self.radius ** 2                                                  # (T+1, N, J)
+        return inside.any(axis=(0, 1))
+
+    def within(self, lane: int, route_s: float, ahead: float) -> np.ndarray:
+        """(J,) whether ``route_s .. route_s + ahead`` on ``lane`` touches each junction."""
+        span = self.span[:, lane]
+        return (span[:, 0] < route_s + ahead) & (span[:, 1] > route_s)
+
+    def wait_at(self, lane: int, front: float, stopping: float, busy: np.ndarray) -> float:
+        """Distance from the ego's front (route coordinate on ``lane``) to the entry of the next
+        junction it can still stop for (more than ``stopping`` metres on), if that one is
+        ``busy``; else inf."""
+        to_entry = self.span[:, lane, 0] - front
+        ahead = np.flatnonzero(to_entry > stopping)
+        if len(ahead) == 0:
+            return np.inf
+        j = ahead[np.argmin(to_entry[ahead])]
+        return float(to_entry[j]) if busy[j] else np.inf
+
+
+@dataclass
+class ExpertDriver:
+    """Privileged rule-based driver (not learned): ``act(world)`` gives ``[steering, throttle]``.
+
+    Attributes:
+        idm: The ego's car-following model.
+        lateral_acceleration: Comfortable lateral acceleration in bends [m/s^2].
+        lookahead_time: Pure pursuit lookahead per m/s of speed [s].
+        min_lookahead: Shortest lookahead; long enough that a one-lane change stays within the
+            steering limit [m].
+        change_threshold: Acceleration gain a lane change must bring (MOBIL's threshold) [m/s^2].
+        cooldown: Time after deciding a lane change before the next decision [s].
+        junction_clearance: No lane change starts inside a junction, or this many lookaheads
+            before one, while cross traffic is in it or predicted there (the lanes there cross
+            its paths). The ego also waits at a junction's entry while it is so busy, so that
+            it need not stop inside.
+        safe_braking: The most a new follower, or the ego behind its new leader, may have to
+            brake for a lane change to start [m/s^2]; twice that aborts one under way.
+        safe_gap: Least bumper gap ahead and behind in the target lane [m].
+        reaction_time: A new follower's reaction time (adds its speed times this to its gap) [s].
+        margin: Lateral clearance kept to other boxes when moving; it shrinks to a quarter at a
+            standstill, so that the ego can creep round a box it stopped close to [m].
+        horizon: How far ahead in time other vehicles are predicted [s].
+        creep_speed: Least ego speed assumed in the prediction, so a stopped ego waits for a
+            crossing vehicle instead of starting into it [m/s].
+    """
+
+    idm: Idm = field(default_factory=Idm)
+    lateral_acceleration: float = 3.0
+    lookahead_time: float = 0.8
+    min_lookahead: float = 6.0
+    change_threshold: float = 0.3
+    cooldown: float = 3.0
+    junction_clearance: float = 3.0
+    safe_braking: float = 2.0
+    safe_gap: float = 2.0
+    reaction_time: float = 0.5
+    margin: float = 0.3
+    horizon: float = 3.0
+    creep_speed: float = 2.0
+    _world: World | None = field(default=None, init=False, repr=False)
+    _target: int = field(default=0, init=False, repr=False)
+    _decided: int = field(default=-(10 ** 9), init=False, repr=False)
+    _junctions: Junctions | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        _require_positive(self, ("lateral_acceleration", "lookahead_time", "min_lookahead",
+                                 "change_threshold", "cooldown", "junction_clearance",
+                                 "safe_braking", "safe_gap",
+                                 "reaction_time", "margin", "horizon", "creep_speed"))
+        if not isinstance(self.idm, Idm):
+            raise ValueError(f"ExpertDriver.idm is {self.idm!r}, expected an Idm")
+
+    def act(self, world: World) -> np.ndarray:
+        """Return ``[steering, throttle]`` in [-1, 1] (REP 103: positive steers left)."""
+        if not isinstance(world, World):
+            raise TypeError(f"the expert drives a World, got {type(world).__name__}")
+        ego, local, limits, road = world.ego, world.local, world.scenario.ego, world.road
+        if world is not self._world:  # a new episode
+            self._world, self._target, self._decided = world, local.lane, -(10 ** 9)
+            self._junctions = Junctions.of(road)
+        speed = ego.speed
+        body = Body(ego.LENGTH / 2, ego.WIDTH / 2, self.margin * min(1.0, (1.0 + speed) / 4.0))
+        lookahead = max(self.min_lookahead, self.lookahead_time * speed)
+        ahead = 30.0 + speed * self.horizon + speed ** 2 / (2 * self.idm.comfort_braking)
+        times = np.arange(1, int(self.horizon / world.dt) + 1) * world.dt
+        boxes = Boxes.near(world, ahead + BEHIND, times)
+
+        current = min(local.lane, road.lane_count)
+        views = {lane: LaneView.of(world, lane, ahead, boxes)
+                 for lane in (current - 1, current, current + 1)
+                 if 0 <= lane < road.lane_count or lane == current}
+        gaps = {lane: Gaps.of(view, view.blocking(np.zeros(len(view.d)), body), body)
+                for lane, view in views.items()}
+        if current == road.lane_count:  # a ramp lane ends: its end is a standing car
+            end = road.lanes.length[local.lane_id] - local.s - body.half_length
+            gaps[current] = replace(gaps[current], ahead=min(gaps[current].ahead, end),
+                                    ahead_speed=0.0)
+        desired = self._desired_speed(world, views[current])
+        lane = min(current, road.lane_count - 1)
+        busy = self._junctions.busy(boxes)
+        # No lane change into the paths of cross traffic: not in or just before a busy junction.
+        self._choose(world, current, gaps, speed, desired,
+                     (busy & self._junctions.within(lane, local.route_s,
+                                                    self.junction_clearance * lookahead)).any())
+        target = views[self._target]
+
+        # The centre leads the rear axle's path by the distance between them (to first order).
+        offset = pursuit_offset(target.d - target.rear, target.offset, target.heading_error,
+                                lookahead)
+        corridor = Gaps.of(target, target.blocking(offset, body), body)
+        leaders = [(corridor.ahead, corridor.ahead_speed),
+                   (self._conflict(ego, target, offset, boxes, times, body), 0.0)]
+        if self._target == road.lane_count:
+            leaders.append((gaps[self._target].ahead, 0.0))
+        # It waits (a standing car beyond the entry holds its front a metre before it) while it
+        # can still stop there, braking as hard as it can.
+        entry = self._junctions.wait_at(lane, local.route_s + body.half_length,
+                                        speed ** 2 / (2 * limits.max_braking), busy)
+        leaders.append((entry - 1.0 + self.idm.jam_gap, 0.0))
+        gap, leader_speed = np.array(leaders).T
+        accel = float(np.clip(self.idm.acceleration(speed, desired, limits.max_acceleration,
+                                                    gap, leader_speed).min(),
+                              -limits.max_braking, limits.max_acceleration))
+        throttle = accel / (limits.max_acceleration if accel > 0 else limits.max_braking)
+
+        steering = steering_for_curvature(target.pursuit(lookahead, speed * world.dt),
+                                          ego.LENGTH, np.deg2rad(limits.max_steering_deg))
+        return np.clip(np.array([-steering, throttle]), -1.0, 1.0)  # REP 103 steers left
+
+    def _choose(self, world: World, current: int, gaps: dict[int, Gaps], speed: float,
+                desired: float, hold: bool) -> None:
+        """Update the target lane: MOBIL's incentive and safety criterion, with hysteresis;
+        ``hold`` forbids starting a change."""
+        max_acceleration = world.scenario.ego.max_acceleration
+        if self._target not in gaps:
+            self._target = current
+
+        def accel(lane: int) -> float:
+            g = gaps[lane]
+            return float(self.idm.acceleration(speed, desired, max_acceleration,
+                                               np.array([g.ahead]), np.array([g.ahead_speed]))[0])
+
+        def safe(lane: int, braking: float) -> bool:
+            g = gaps[lane]
+            closing = max(g.behind_speed - speed, 0.0)
+            room = g.behind - self.safe_gap - g.behind_speed * self.reaction_time
+            return (g.ahead > self.safe_gap and accel(lane) > -braking and room > 0
+                    and closing ** 2 < 2 * braking * room)
+
+        if self._target != current:
+            if not safe(self._target, 2 * self.safe_braking):
+                self._target = current  # abort: back to the lane the ego is mostly in
+        elif not hold and world.steps - self._decided >= self.cooldown / world.dt:
+            ramp = current == world.road.lane_count
+            best = max((lane for lane in gaps if lane != current), key=accel, default=current)
+            if best != current and (ramp or accel(best) > accel(current) + self.change_threshold) \
+                    and safe(best, self.safe_braking):
+                self._target, self._decided = best, world.steps
+
+    def _desired_speed(self, world: World, view: LaneView) -> float:
+        """Top speed, capped so that the ego can brake comfortably to each bend's speed."""
+        ahead = view.d >= 0
+        bend = np.sqrt(self.lateral_acceleration
+                       / np.maximum(np.abs(view.curvature[ahead]), 1e-6))
+        reach = np.sqrt(bend ** 2 + 2 * self.idm.comfort_braking * view.d[ahead])
+        return float(max(min(world.max_speed, reach.min()), 0.5))
+
+    def _conflict(self, ego: EgoVehicle, view: LaneView, offset: np.ndarray, boxes: Boxes,
+                  times: np.ndarray, body: Body) -> float:
+        """Distance along the corridor to the first predicted meeting with a moving vehicle that
+        is neither a leader in it nor following the ego, and that waiting avoids (inf: none).
+
+        A vehicle predicted to run into the ego even where it stands now is no reason to stop
+        (inside a junction, stopping would leave the ego in its way): the ego drives on.
+        """
+        travel = max(ego.speed, self.creep_speed) * times                       # (T,)
+        normal = np.column_stack([-np.sin(view.heading), np.cos(view.heading)])
+        path = view.xy + offset[:, None] * normal
+        moving = _meets(np.column_stack([np.interp(travel, view.d, path[:, 0]),
+                                         np.interp(travel, view.d, path[:, 1])]),
+                        np.interp(travel, view.d, view.heading), boxes, body)
+        standing = _meets(np.broadcast_to(ego.position, (len(times), 2)),
+                          np.full(len(times), ego.heading), boxes, body)
+        following = (view.along <= 0) & (np.cos(boxes.heading - np.interp(
+            view.along, view.d, view.heading)) > 0.7)
+        ignored = following | view.blocking(offset, body) | (boxes.speed < 0.1) \
+            | standing.any(axis=0)
+        first = np.flatnonzero((moving & ~ignored[None, :]).any(axis=1))
+        return float(travel[first[0]]) if len(first) else FREE_GAP
+
+
+def _meets(xy: np.ndarray, heading: np.ndarray, boxes: Boxes, body: Body) -> np.ndarray:
+    """(T, N) whether the ego at poses ``xy`` (T, 2), ``heading`` (T,) overlaps each box's
+    predicted pose at the same time (box extents projected on the ego's axes, plus margin)."""
+    relative = boxes.future - xy[:, None, :]                                    # (T, N, 2)
+    cos, sin = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    lon = relative[..., 0] * cos + relative[..., 1] * sin
+    lat = relative[..., 1] * cos - relative[..., 0] * sin
+    turn = boxes.future_heading - heading[:, None]
+    c, s = np.abs(np.cos(turn)), np.abs(np.sin(turn))
+    return ((np.abs(lon) < boxes.half_length * c + boxes.half_width * s + body.half_length)
+            & (np.abs(lat) < boxes.half_length * s + boxes.half_width * c + body.half_width
+               + body.margin))
