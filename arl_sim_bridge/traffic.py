@@ -397,16 +397,22 @@ class Traffic:
 
 
 def place_obstacles(road: BlockMap, config: ObjectConfig, rng: np.random.Generator) -> Obstacles:
-    """Place broken-down cars and cone groups on random through lanes of blocks 1..n."""
+    """Place broken-down cars and cone groups on a random through lane of blocks 1..n.
+
+    Not in junction blocks; both of a block's objects block the same lane, so another lane
+    stays open.
+    """
     rows: list[tuple[int, float, float, tuple[float, float], str]] = []  # lane, s, lat, size
     for block in road.blocks[1:]:
+        if block.junction is not None:
+            continue
         first = road.route.index(block.edges[0])
         last = road.route.index(block.edges[-1])
+        k = int(rng.integers(road.lane_count))
         for kind, probability in (("broken_down", config.broken_down_per_block),
                                   ("cones", config.cones_per_block)):
             if rng.random() >= probability:
                 continue
-            k = int(rng.integers(road.lane_count))
             s = float(rng.uniform(road.offsets[first, k] + 5, road.offsets[last + 1, k] - 5))
             if kind == "broken_down":
                 rows.append((k, s, 0.0, BROKEN_DOWN_SIZE, kind))

@@ -234,3 +234,19 @@ def test_a_lane_change_never_swings_a_car_far_off_its_lane():
     _run(world, obstacles, 100, lambda t: swing.append(abs(t.headings[0] - lane_heading)))
     assert world.traffic.lane[0] == 1                       # it did change lane
     assert max(swing) <= np.deg2rad(15.0) + 1e-9
+
+
+def test_objects_leave_a_lane_open_and_keep_out_of_junctions():
+    config = load_scenario("objects", {"objects": {"broken_down_per_block": 1.0,
+                                                   "cones_per_block": 1.0}})
+    for seed in range(10):
+        world = World(config, seed, np.random.default_rng(seed))
+        road, obstacles = world.road, world.obstacles
+        blocks = [b for b, block in enumerate(road.blocks) if block.junction is None][1:]
+        assert len(obstacles.kinds) == 4 * len(blocks)      # a car and three cones each
+        edges = np.clip((obstacles.route_s[:, None] >= road.offsets[1:, obstacles.lane].T)
+                        .sum(axis=1), 0, len(road.route) - 1)
+        block_of = np.array([road.route[e].block for e in edges])
+        assert set(block_of.tolist()) == set(blocks)
+        for b in blocks:
+            assert len(set(obstacles.lane[block_of == b].tolist())) == 1
