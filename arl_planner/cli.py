@@ -8,34 +8,26 @@ import sys
 import time
 from pathlib import Path
 
+POLICY_HELP = ("checkpoint directory, 'default' (the shipped policy), 'baseline' (pure pursuit "
+               "on the frames) or 'expert' (the privileged rule-based driver)")
+
 
 def _demo(args: argparse.Namespace) -> int:
     """Drive one episode, render it to a GIF and print its outcome."""
     import imageio.v2 as imageio
 
-    from arl_planner.baseline import PurePursuitDriver
-    from arl_planner.observation import default_layout
-    from arl_planner.policy import resolve_policy
-    from arl_planner.td3 import load_actor_only
+    from arl_planner.evaluation import make_driver
     from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
 
-    env = ArlDrivingEnv(args.scenario, render_mode="rgb_array",
+    driver = make_driver(args.policy)
+    env = ArlDrivingEnv(args.scenario, render_mode="rgb_array", overrides=driver.overrides,
                         map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + 200))
-    if args.policy == "baseline":
-        driver, name = PurePursuitDriver(), "pure-pursuit baseline"
-
-        def act(obs):
-            return driver.act(env.last_frame())
-    else:
-        policy = resolve_policy(args.policy)
-        actor, _ = load_actor_only(policy, expected_layout_hash=default_layout().layout_hash)
-        act, name = actor.act, f"TD3 policy {policy}"
     obs, info = env.reset(seed=args.seed)
     frames = [env.render()]
     start = time.perf_counter()
     done = False
     while not done:
-        obs, _, terminated, truncated, info = env.step(act(obs))
+        obs, _, terminated, truncated, info = env.step(driver.act(env, obs))
         done = terminated or truncated
         frames.append(env.render())
         if len(frames) % 50 == 0:
@@ -44,7 +36,7 @@ def _demo(args: argparse.Namespace) -> int:
     args.gif.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(args.gif, frames[::2], duration=0.2, loop=0)
     summary = {"scenario": args.scenario, "map_seed": info["map_seed"],
-               "driver": name, "outcome": info["outcome"],
+               "driver": driver.name, "outcome": info["outcome"],
                "steps": info["step"], "reward": round(info["episode_reward"], 2),
                "route_completion": round(info["route_completion"], 3),
                "wall_s": round(time.perf_counter() - start, 1), "gif": str(args.gif)}
@@ -87,14 +79,12 @@ def _train(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     """Evaluate a policy on scenarios over held-out maps."""
     from arl_planner.evaluation import evaluate, format_table, plot_report
-    from arl_planner.policy import resolve_policy
 
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
-    policy = resolve_policy(args.policy)
-    report = evaluate(policy, args.scenarios, args.episodes, adaptive=args.adaptive,
+    report = evaluate(args.policy, args.scenarios, args.episodes, adaptive=args.adaptive,
                       seed=args.seed, progress=not args.quiet)
     print(format_table(report))
     if args.json:
@@ -178,8 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", default="s1", help="scenario name or YAML path")
     demo.add_argument("--seed", type=int, default=0, help="episode seed")
     demo.add_argument("--gif", type=Path, default=Path("out/demo.gif"), help="output GIF")
-    demo.add_argument("--policy", default="default",
-                      help="checkpoint directory, 'default' (shipped) or 'baseline' (pure pursuit)")
+    demo.add_argument("--policy", default="default", help=POLICY_HELP)
     demo.set_defaults(func=_demo)
 
     train = sub.add_parser("train", help="train a model variant (msg_configs/models)")
@@ -198,12 +187,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=_train)
 
     evaluate = sub.add_parser("eval", help="evaluate a policy on held-out maps")
-    evaluate.add_argument("--policy", default="default",
-                          help="checkpoint directory, or 'default' for the shipped policy")
+    evaluate.add_argument("--policy", default="default", help=POLICY_HELP)
     evaluate.add_argument("--scenarios", nargs="+", default=["s1", "s2", "s3", "s4", "s5"])
     evaluate.add_argument("--episodes", type=int, default=20, help="episodes per scenario")
     evaluate.add_argument("--adaptive", action="store_true",
-                          help="keep training with the adaptive module while evaluating")
+                          help="keep training with the adaptive module while evaluating "
+                               "(TD3 checkpoints only)")
     evaluate.add_argument("--seed", type=int, default=0, help="base reset seed")
     evaluate.add_argument("--json", type=Path, help="write the full report as JSON")
     evaluate.add_argument("--plot", type=Path, help="write a bar chart PNG")

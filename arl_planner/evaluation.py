@@ -1,44 +1,105 @@
-"""``arl eval``: evaluate a policy on scenarios over held-out map seeds, optionally adaptive.
+"""``arl eval``: evaluate a driver on scenarios over held-out map seeds, optionally adaptive.
 
-Episode ``i`` of every scenario runs on map seed ``EVAL_SEED_START + i`` (never seen in
-training) with reset seed ``seed + i``, so two policies meet the same maps and traffic. With
-``adaptive`` the paper's adaptive module runs in-process: after each episode it may request a
-TD3 training session on the transitions collected so far, and the policy keeps changing while
-it is evaluated. Each scenario starts again from the checkpoint.
+The driver is a TD3 checkpoint, the pure-pursuit baseline or the privileged expert
+(:func:`make_driver`, also the demo's). Episode ``i`` of every scenario runs on map seed
+``EVAL_SEED_START + i`` (never seen in training) with reset seed ``seed + i``, so two drivers
+meet the same maps and traffic. With ``adaptive`` (checkpoints only) the paper's adaptive module
+runs in-process: after each episode it may request a TD3 training session on the transitions
+collected so far, and the policy keeps changing while it is evaluated. Each scenario starts
+again from the checkpoint.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from arl_planner.adaptive import AdaptiveModule
+from arl_planner.baseline import PurePursuitDriver
 from arl_planner.metrics import EpisodeRecord, summarise
 from arl_planner.observation import default_layout
+from arl_planner.policy import resolve_policy
 from arl_planner.replay_buffer import ReplayBuffer
-from arl_planner.td3 import TD3, load_actor_only
+from arl_planner.td3 import TD3, PolicyInfo, load_actor_only
 from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
+from arl_sim_bridge.expert import ExpertDriver
 from arl_sim_bridge.reward import OUTCOMES
 
 ADAPTIVE_BUFFER = 200_000
+RULE_DRIVERS = ("baseline", "expert")  # drivers by name; anything else names a checkpoint
 
 
-def _run_scenario(policy: Path, scenario: str, episodes: int, *, adaptive: bool, seed: int,
-                  progress: bool) -> dict[str, Any]:
-    layout = default_layout()
+@dataclass(frozen=True)
+class Driver:
+    """What drives an episode: ``act(env, observation) -> [steering, throttle]``.
+
+    Attributes:
+        name: For humans.
+        act: The action for the env's current step.
+        info: A checkpoint's metadata; None for a rule-based driver.
+        agent: The TD3 agent, for adaptive evaluation (which trains it); else None.
+    """
+
+    name: str
+    act: Callable[[ArlDrivingEnv, np.ndarray], np.ndarray]
+    info: PolicyInfo | None = None
+    agent: TD3 | None = None
+
+    @property
+    def overrides(self) -> dict | None:
+        """Scenario overrides the policy was trained with (its reward), if any."""
+        return self.info.metadata.get("scenario_overrides") if self.info else None
+
+
+def make_driver(policy: str | Path, *, adaptive: bool = False) -> Driver:
+    """The driver for ``policy``: ``"baseline"`` (pure pursuit on the env's frames),
+    ``"expert"`` (the privileged expert on the env's world), or a TD3 checkpoint (a directory,
+    or ``"default"`` for the shipped one) acting on the observation.
+
+    Args:
+        policy: As ``arl eval --policy`` takes it; a ``Path`` is always a checkpoint.
+        adaptive: Load the full agent, to be trained while it drives (checkpoints only).
+
+    Raises:
+        ValueError: If ``adaptive`` is asked of a rule-based driver.
+        FileNotFoundError: If a checkpoint directory does not exist.
+    """
+    name = policy if isinstance(policy, str) and policy in RULE_DRIVERS else None
+    if name is not None and adaptive:
+        raise ValueError(f"adaptive evaluation trains a TD3 checkpoint; policy {name!r} is a "
+                         "rule-based driver, expected a checkpoint directory or 'default'")
+    if name == "baseline":
+        baseline = PurePursuitDriver()
+        return Driver("pure-pursuit baseline", lambda env, _obs: baseline.act(env.last_frame()))
+    if name == "expert":
+        expert = ExpertDriver()
+        return Driver("privileged expert", lambda env, _obs: expert.act(env.world))
+    path = resolve_policy(policy)
+    layout_hash = default_layout().layout_hash
     if adaptive:
-        agent, info = TD3.load(policy, expected_layout_hash=layout.layout_hash)
-        act = agent.select_action
-        module = AdaptiveModule(info.train_avg_reward)
-        buffer = ReplayBuffer(layout.size, 2, ADAPTIVE_BUFFER, seed=seed)
+        agent, info = TD3.load(path, expected_layout_hash=layout_hash)
+        act, kind = agent.select_action, "TD3 agent"
     else:
-        actor, info = load_actor_only(policy, expected_layout_hash=layout.layout_hash)
-        act = actor.act
+        agent = None
+        actor, info = load_actor_only(path, expected_layout_hash=layout_hash)
+        act, kind = actor.act, "TD3 policy"
+    return Driver(f"{kind} {path}", lambda _env, obs: act(obs), info, agent)
+
+
+def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
+                  progress: bool) -> dict[str, Any]:
+    adaptive = driver.agent is not None
+    if adaptive:
+        agent = driver.agent
+        module = AdaptiveModule(driver.info.train_avg_reward)
+        buffer = ReplayBuffer(default_layout().size, 2, ADAPTIVE_BUFFER, seed=seed)
     # Evaluate with the reward the policy was trained with (it matters for the adaptive rules).
-    env = ArlDrivingEnv(scenario, overrides=info.metadata.get("scenario_overrides"),
+    env = ArlDrivingEnv(scenario, overrides=driver.overrides,
                         map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + episodes))
     records: list[EpisodeRecord] = []
     sessions: list[dict[str, Any]] = []
@@ -46,7 +107,7 @@ def _run_scenario(policy: Path, scenario: str, episodes: int, *, adaptive: bool,
         obs, info_step = env.reset(seed=seed + i, options={"map_seed": EVAL_SEED_START + i})
         steering, speed, done = [], [], False
         while not done:
-            action = np.clip(act(obs), -1.0, 1.0)
+            action = np.clip(driver.act(env, obs), -1.0, 1.0)
             next_obs, reward, terminated, truncated, info_step = env.step(action)
             if adaptive:
                 buffer.add(obs, action, next_obs, float(reward), terminated)
@@ -66,8 +127,8 @@ def _run_scenario(policy: Path, scenario: str, episodes: int, *, adaptive: bool,
                                  "trained": trained, "reason": request.reason})
         if progress:
             print(f"  {scenario} episode {i + 1}/{episodes}: {record.outcome:13s} "
-                  f"reward {record.reward:8.1f}  route {100 * record.route_completion:5.1f} %",
-                  file=sys.stderr, flush=True)
+                  f"reward {record.reward:8.1f}  route {100 * record.route_completion:5.1f} %  "
+                  f"{record.steps} steps", file=sys.stderr, flush=True)
     summary = summarise(records, dt=env.world.dt)
     if adaptive:
         summary["adaptive"] = {"sessions": len(sessions),
@@ -76,27 +137,39 @@ def _run_scenario(policy: Path, scenario: str, episodes: int, *, adaptive: bool,
     return summary
 
 
-def evaluate(policy: Path, scenarios: list[str], episodes: int, *, adaptive: bool = False,
+def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *, adaptive: bool = False,
              seed: int = 0, progress: bool = True) -> dict[str, Any]:
-    """Evaluate ``policy`` on each scenario for ``episodes`` held-out maps.
+    """Evaluate ``policy`` (see :func:`make_driver`) on each scenario for ``episodes`` held-out
+    maps.
 
     Returns:
-        ``{"policy", "adaptive", "episodes", "seed", "scenarios": {name: summary}}`` where each
-        summary is :func:`arl_planner.metrics.summarise`'s dict (plus adaptive statistics).
+        ``{"policy", "driver", "adaptive", "episodes", "seed", "scenarios": {name: summary}}``
+        where each summary is :func:`arl_planner.metrics.summarise`'s dict (outcome counts and
+        rates with 95 % Wilson intervals, mean episode length in steps, ...), plus adaptive
+        statistics.
+
+    Raises:
+        ValueError: If ``episodes`` is not positive, or ``adaptive`` is asked of a rule-based
+            driver.
     """
     if episodes <= 0:
         raise ValueError(f"episodes is {episodes}, expected a positive number")
-    results = {name: _run_scenario(policy, name, episodes, adaptive=adaptive, seed=seed,
-                                   progress=progress) for name in scenarios}
-    return {"policy": str(policy), "adaptive": adaptive, "episodes": episodes, "seed": seed,
-            "scenarios": results}
+    driver = make_driver(policy, adaptive=adaptive)  # refuses a bad policy before any episode
+    name, results = driver.name, {}
+    for i, scenario in enumerate(scenarios):
+        if i:  # each scenario starts again from the checkpoint
+            driver = make_driver(policy, adaptive=adaptive)
+        results[scenario] = _run_scenario(driver, scenario, episodes, seed=seed,
+                                          progress=progress)
+    return {"policy": str(policy), "driver": name, "adaptive": adaptive, "episodes": episodes,
+            "seed": seed, "scenarios": results}
 
 
 def format_table(report: dict[str, Any]) -> str:
-    """A plain-text table of a report: rates with 95 % intervals, reward, smoothness."""
+    """A plain-text table of a report: rates with 95 % intervals, reward, smoothness, length."""
     head = (f"{'scenario':10s} {'success':>17s} {'crash_veh':>17s} {'crash_obj':>17s} "
             f"{'out_of_road':>17s} {'timeout':>17s} {'reward':>8s} {'|dsteer|':>8s} "
-            f"{'jerk':>7s} {'km/h':>6s} {'route':>6s}")
+            f"{'jerk':>7s} {'km/h':>6s} {'route':>6s} {'steps':>6s}")
     lines = [head, "-" * len(head)]
     for name, s in report["scenarios"].items():
         cells = []
@@ -107,7 +180,7 @@ def format_table(report: dict[str, Any]) -> str:
         lines.append(f"{name:10s} " + " ".join(f"{c:>17s}" for c in cells)
                      + f" {s['reward_mean']:8.1f} {s['steering_delta_mean']:8.3f} "
                      f"{s['steering_jerk_rms']:7.1f} {3.6 * s['speed_mean']:6.1f} "
-                     f"{100 * s['route_completion_mean']:5.1f}%")
+                     f"{100 * s['route_completion_mean']:5.1f}% {s['steps_mean']:6.0f}")
     return "\n".join(lines)
 
 
