@@ -60,7 +60,7 @@ LANE_WIDTHS = (3.0, 4.5)
 OVERLAP_MARGIN = 2.0              # clearance between non-adjacent blocks beyond a lane width
 SAMPLE_SPACING = 3.0
 JOINT_RADIUS = 25.0               # around a joint, blocks may touch their predecessor
-MAX_SEARCH_STEPS = 2000
+SEARCH_STEPS_PER_BLOCK = 400     # the backtracking search's budget of draws, per block
 
 # Painted lines of an edge: (left border, between lanes, right border).
 Lines = tuple[str, str, str]
@@ -596,7 +596,8 @@ def generate_map(config: MapConfig, seed: int) -> BlockMap:
     samples = [_sample_lanes(list(first_lanes))]
     failures = [0]  # failures[i]: failed draws for the block after blocks[i]
     clearance = width + OVERLAP_MARGIN
-    for _ in range(MAX_SEARCH_STEPS):
+    budget = SEARCH_STEPS_PER_BLOCK * max(config.n_blocks, 5)
+    for _ in range(budget):
         if len(blocks) == config.n_blocks + 1:
             return BlockMap(int(seed), n, width, blocks)
         cursor = _end_cursor(blocks[-1].edges[-1].lanes)
@@ -613,4 +614,4 @@ def generate_map(config: MapConfig, seed: int) -> BlockMap:
             samples.pop()
             failures.pop()
     raise MapError(f"no non-overlapping map with {config.n_blocks} blocks found for seed {seed} "
-                   f"within {MAX_SEARCH_STEPS} draws")
+                   f"within {budget} draws")
