@@ -408,11 +408,12 @@ def place_obstacles(road: BlockMap, config: ObjectConfig, rng: np.random.Generat
             continue
         first = road.route.index(block.edges[0])
         last = road.route.index(block.edges[-1])
-        k = int(rng.integers(road.lane_count))
+        k = None  # the block's lane, drawn with its first object
         for kind, probability in (("broken_down", config.broken_down_per_block),
                                   ("cones", config.cones_per_block)):
             if rng.random() >= probability:
                 continue
+            k = int(rng.integers(road.lane_count)) if k is None else k
             s = float(rng.uniform(road.offsets[first, k] + 5, road.offsets[last + 1, k] - 5))
             if kind == "broken_down":
                 rows.append((k, s, 0.0, BROKEN_DOWN_SIZE, kind))
