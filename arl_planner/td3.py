@@ -1,4 +1,5 @@
-"""TD3 (Fujimoto et al., 2018) as the paper's authors ran it: actor, fused twin critic, agent, and
+"""TD3 (Fujimoto et al., 2018) as the paper's authors ran it: actor, fused twin critic, agent (its
+update written out by hand as batched bf16 matmuls against float32 master weights), and
 safetensors checkpoints that refuse to load anything inconsistent."""
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ import json
 import math
 import os
 from collections.abc import Callable, Iterable, Mapping
-from contextlib import AbstractContextManager, nullcontext
 from dataclasses import asdict, dataclass, fields, replace
 from numbers import Integral, Real
 from pathlib import Path
@@ -50,6 +50,7 @@ _CONFIG_RANGES: dict[str, tuple[Callable[[float], bool], str]] = {
     "expl_noise": (lambda v: v >= 0, ">= 0"),
 }
 _POLICY_KEYS = ("format_version", "config", "optim_steps", "metadata", *_POLICY_FIELDS)
+_COMPUTE_DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
 
 
 class CheckpointError(Exception):
@@ -84,8 +85,13 @@ class TD3Config:
     (what callers pass to `training.run_training`)."""
     device: str = "cpu"
     """Torch device of the networks ("cpu", "cuda", "cuda:1", ...)."""
-    bf16_autocast: bool = False
-    """Run forward passes under bfloat16 autocast; weights, Adam state and losses stay fp32."""
+    precision: str = "bf16"
+    """Arithmetic of the update: "bf16" runs its matmuls in bfloat16 (AMX on recent Intel CPUs,
+    tensor cores on GPUs) against bf16 copies of the weights, refreshed after each optimiser
+    step; "fp32" runs everything in float32, the same update as before bf16. Either way the
+    weights, Adam state, Q values, losses and checkpoints are float32, and so is
+    `select_action`. On a CPU without native bf16 (no AMX or AVX512-BF16), and for small
+    networks, "fp32" is faster."""
 
     def __post_init__(self) -> None:
         # YAML and JSON give lists; a frozen dataclass needs object.__setattr__ to normalise.
@@ -104,8 +110,11 @@ class TD3Config:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not isinstance(self.device, str) or not self.device:
             raise ValueError(f"device must be a torch device name, got {self.device!r}")
-        if not isinstance(self.bf16_autocast, bool):
-            raise ValueError(f"bf16_autocast must be a bool, got {self.bf16_autocast!r}")
+        if not isinstance(self.precision, str) or self.precision not in _COMPUTE_DTYPES:
+            raise ValueError(
+                f"precision must be one of {', '.join(map(repr, _COMPUTE_DTYPES))}, got "
+                f"{self.precision!r}"
+            )
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> TD3Config:
@@ -117,6 +126,15 @@ class TD3Config:
         Raises:
             ValueError: for an unknown key or an invalid value.
         """
+        values = dict(values)
+        if "bf16_autocast" in values:  # configs written before `precision` replaced it
+            legacy = values.pop("bf16_autocast")
+            if not isinstance(legacy, bool) or "precision" in values:
+                raise ValueError(
+                    f"bf16_autocast (an older name of precision) must be a bool given without "
+                    f"precision, got {legacy!r}"
+                )
+            values["precision"] = "bf16" if legacy else "fp32"
         unknown = set(values) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown TD3Config keys {sorted(unknown)}")
@@ -191,8 +209,17 @@ class Actor(nn.Module):
         if not np.isfinite(array).all():
             raise ValueError(f"state holds non-finite values (NaN or inf): {array}")
         x = torch.from_numpy(array).to(self._params[0][0].device)
-        out = self.forward(x.unsqueeze(0) if array.ndim == 1 else x).cpu().numpy()
-        return out[0] if array.ndim == 1 else out
+        if array.ndim == 2:
+            return self.forward(x).cpu().numpy()
+        # One state's matmuls are too small to split: a second thread only adds its wake-up
+        # (on a busy core, a scheduler tick) to the latency. With OpenMP, torch's thread count
+        # is the calling thread's own, so a learner training in another thread keeps its own.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self.forward(x.unsqueeze(0)).cpu().numpy()[0]
+        finally:
+            torch.set_num_threads(threads)
 
 
 class Critic(nn.Module):
@@ -255,6 +282,182 @@ def _adam(params: Iterable[nn.Parameter], lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr)
 
 
+_INT_OF = {torch.bfloat16: torch.int16, torch.float32: torch.int32}
+_THRESHOLD_BACKWARD = torch.ops.aten.threshold_backward.default
+
+
+def _relu_(x: torch.Tensor) -> torch.Tensor:
+    # On the bit pattern: a float with the sign bit set is a negative int, so clamping the int
+    # view at 0 is ReLU (exactly; -0.0 becomes +0.0), at the speed of an integer kernel (torch's
+    # bf16 ReLU converts every element to float and back, several times slower).
+    x.view(_INT_OF[x.dtype]).clamp_min_(0)
+    return x
+
+
+def _relu_grad(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    # grad where the ReLU's output is > 0, else 0; the bit trick of `_relu_` again.
+    ints = _INT_OF[grad.dtype]
+    return _THRESHOLD_BACKWARD(grad.view(ints), out.view(ints), 0).view(grad.dtype)
+
+
+def _with_ones(lanes: int, batch: int, width: int, like: torch.Tensor) -> torch.Tensor:
+    # A (lanes, batch, width + 1) input buffer of `like`'s dtype and device whose last column is
+    # 1: the input that multiplies the bias row of the next layer's weights.
+    out = like.new_empty((lanes, batch, width + 1))
+    out[..., width] = 1
+    return out
+
+
+@dataclass(frozen=True)
+class _Mlp:
+    """Lanes of equally shaped MLPs (the critic's heads, or one actor) as `TD3.train` runs
+    them, forward and backward written out by hand: each layer is one batched matmul in the
+    compute dtype, its bias the last row of its weights against a column of ones in its input;
+    ReLU between layers.
+    """
+
+    weights: list[torch.Tensor]
+    """(lanes, in + 1, out) compute-dtype weights of each layer, bias last."""
+    grads: list[torch.Tensor]
+    """Where `backward` writes each layer's weight gradients (bias last), for the trained lanes:
+    (lanes, in + 1, out), or (lanes, out, in + 1) when `output_major`; empty if untrained."""
+    output_major: bool
+    """The layout of the weights' storage and of `grads`: (out, in + 1) per lane (nn.Linear's)."""
+    fp32_output: torch.Tensor | None
+    """A float32 copy of the output layer's weights, for `output(fp32=True)`."""
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The activations for input `x` (n, batch, in + 1), ones in its last column, of the
+        first n lanes: x and each hidden layer's output, with a column of ones appended."""
+        acts = [x]
+        for weight in self.weights[:-1]:
+            weight = weight[:x.shape[0]]
+            out = _with_ones(weight.shape[0], x.shape[1], weight.shape[2], x)
+            acts.append(out)
+            _relu_(torch.bmm(acts[-2], weight, out=out[..., :-1]))
+        return acts
+
+    def output(
+        self, acts: list[torch.Tensor], lanes: slice = slice(None), *, fp32: bool = False
+    ) -> torch.Tensor:
+        """The output layer on the last activations of `forward` (or their `lanes`): in the
+        compute dtype, or with `fp32` in float32 from the float32 copy; returned as float32."""
+        if fp32:
+            return torch.bmm(acts[-1][lanes].float(), self.fp32_output[lanes])
+        return torch.bmm(acts[-1][lanes], self.weights[-1][lanes]).float()
+
+    def backward(
+        self, acts: list[torch.Tensor], grad: torch.Tensor, lanes: slice = slice(None), *,
+        weight_grads: bool = True, input_columns: slice | None = None,
+    ) -> torch.Tensor | None:
+        """Back-propagate `grad` (d loss / d outputs of `lanes`) through the activations of one
+        `forward`, writing the weight gradients of `lanes` when `weight_grads`.
+
+        Returns:
+            d loss / d x[..., input_columns] in float32, or None without input_columns.
+        """
+        acts = [a[lanes] for a in acts]
+        grad = grad.to(acts[0].dtype)
+        for i in range(len(self.weights) - 1, -1, -1):
+            if weight_grads:
+                if self.output_major:
+                    torch.bmm(grad.transpose(1, 2), acts[i], out=self.grads[i][lanes])
+                else:
+                    torch.bmm(acts[i].transpose(1, 2), grad, out=self.grads[i][lanes])
+            if i == 0:
+                break
+            weight = self.weights[i][lanes, :-1]  # without the bias row
+            grad = _relu_grad(torch.bmm(grad, weight.transpose(1, 2)), acts[i][..., :-1])
+        if input_columns is None:
+            return None
+        weight = self.weights[0][lanes, input_columns]
+        return torch.bmm(grad, weight.transpose(1, 2)).float()
+
+
+class _ComputeCopies:
+    """The networks as `TD3.train` computes with them: `_Mlp`s over compute-dtype copies of the
+    weights, refreshed from the float32 parameters after each optimiser step, and the buffers
+    their gradients go to. The critic and its target are the lanes of one `_Mlp` (the online
+    heads first), so the update evaluates all four heads in one batched matmul per layer.
+
+    Args:
+        agent: the agent whose actor, critic and targets are copied.
+        dtype: the compute dtype.
+    """
+
+    def __init__(self, agent: TD3, dtype: torch.dtype) -> None:
+        self.grads = {p: torch.zeros_like(p) for p in agent._online_params}
+        """float32 gradient of each trained parameter, what Adam reads."""
+        self.copies: dict[str, tuple[list[torch.Tensor], list[torch.Tensor]]] = {
+            name: ([], []) for name in NETWORK_FILES
+        }
+        """Network name -> (compute-dtype views, float32 parameters they copy)."""
+        self.staged: dict[str, tuple[list[torch.Tensor], list[torch.Tensor]]] = {
+            "actor": ([], []), "critic": ([], [])
+        }
+        """Network name -> (float32 gradients, compute-dtype views the backward wrote)."""
+        self.actor = self._actor(agent.actor, "actor", dtype)
+        self.actor_target = self._actor(agent.actor_target, "actor_target", dtype)
+        self.critics = self._critics(agent.critic, agent.critic_target, dtype)
+
+    def _actor(self, actor: Actor, name: str, dtype: torch.dtype) -> _Mlp:
+        # Each layer stored (1, out, in + 1) like nn.Linear's weight, so the copies are row by row.
+        weights, grads = [], []
+        for layer in actor.layers:
+            fan_out, fan_in = layer.weight.shape
+            weights.append(layer.weight.new_empty((1, fan_out, fan_in + 1), dtype=dtype))
+            self._pair(self.copies[name], weights[-1][0, :, :fan_in], layer.weight)
+            self._pair(self.copies[name], weights[-1][0, :, fan_in], layer.bias)
+            if name in self.staged:
+                grads.append(torch.empty_like(weights[-1]))
+                self._pair(self.staged[name], self.grads[layer.weight], grads[-1][0, :, :fan_in])
+                self._pair(self.staged[name], self.grads[layer.bias], grads[-1][0, :, fan_in])
+        return _Mlp([w.transpose(1, 2) for w in weights], grads, output_major=True,
+                    fp32_output=None)
+
+    def _critics(self, critic: Critic, target: Critic, dtype: torch.dtype) -> _Mlp:
+        # Lanes: the critic's heads, then the target's; each layer (lanes, in + 1, out).
+        heads = critic.n_heads
+
+        def copy(layer: int, kind: torch.dtype) -> torch.Tensor:
+            weight = critic.weights[layer]
+            fan_in = weight.shape[1]
+            out = weight.new_empty((2 * heads, fan_in + 1, weight.shape[2]), dtype=kind)
+            for name, module, lanes in (("critic", critic, slice(None, heads)),
+                                        ("critic_target", target, slice(heads, None))):
+                self._pair(self.copies[name], out[lanes, :fan_in], module.weights[layer])
+                self._pair(self.copies[name], out[lanes, fan_in:], module.biases[layer])
+            return out
+
+        layers = range(len(critic.weights))
+        weights = [copy(layer, dtype) for layer in layers]
+        grads = [w.new_empty((heads, *w.shape[1:])) for w in weights]
+        for weight, bias, grad in zip(critic.weights, critic.biases, grads, strict=True):
+            fan_in = weight.shape[1]
+            self._pair(self.staged["critic"], self.grads[weight], grad[:, :fan_in])
+            self._pair(self.staged["critic"], self.grads[bias], grad[:, fan_in:])
+        # The output layer in float32 too, for float32 Q values.
+        return _Mlp(weights, grads, output_major=False,
+                    fp32_output=copy(layers[-1], torch.float32))
+
+    @staticmethod
+    def _pair(lists: tuple[list[torch.Tensor], list[torch.Tensor]], dst: torch.Tensor,
+              src: torch.Tensor) -> None:
+        lists[0].append(dst)
+        lists[1].append(src.detach())
+
+    def refresh(self, *names: str) -> None:
+        """Copy the float32 parameters of the named networks into their compute copies."""
+        for name in names:
+            torch._foreach_copy_(*self.copies[name])
+
+    def step(self, name: str, optimizer: torch.optim.Optimizer) -> None:
+        """Cast the gradients `_Mlp.backward` wrote, step the optimiser and refresh."""
+        torch._foreach_copy_(*self.staged[name])
+        optimizer.step()
+        self.refresh(name)
+
+
 @dataclass(frozen=True)
 class PolicyInfo:
     """What a checkpoint's policy.json says about the policy it holds."""
@@ -313,16 +516,11 @@ class TD3:
         self.critic_optimizer = _adam(self.critic.parameters(), self.config.lr)
         self.total_it = 0
 
-        self._actor_params = list(self.actor.parameters())
-        self._online_params = self._actor_params + list(self.critic.parameters())
+        self._online_params = list(self.actor.parameters()) + list(self.critic.parameters())
         self._target_params = list(self.actor_target.parameters()) + list(
             self.critic_target.parameters()
         )
-
-    def _autocast(self) -> AbstractContextManager[Any]:
-        if self.config.bf16_autocast:
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
-        return nullcontext()
+        self._compute = _ComputeCopies(self, _COMPUTE_DTYPES[self.config.precision])
 
     def _check_batch(self, batch: tuple[torch.Tensor, ...], batch_size: int) -> None:
         # A (batch,) reward would broadcast against (batch, 1) Q values into a silent
@@ -346,6 +544,7 @@ class TD3:
         """
         return self.actor.act(state)
 
+    @torch.no_grad()
     def train(
         self,
         replay_buffer: TransitionSampler,
@@ -362,6 +561,8 @@ class TD3:
         Each update: critic regression on the clipped double-Q target with smoothed target
         actions; every `policy_freq`-th update (counted over the agent's lifetime, as in
         Fujimoto's TD3.py) also an actor step and Polyak averaging of both target networks.
+        The arithmetic is `config.precision`'s; the gradients are written out by hand (the
+        fp32 update matches autograd's to float32 rounding).
 
         Args:
             replay_buffer: source of mini-batches.
@@ -387,6 +588,15 @@ class TD3:
         if iterations < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations}")
 
+        compute = self._compute
+        compute.refresh(*NETWORK_FILES)  # the parameters may have been loaded or edited
+        for param, grad in compute.grads.items():
+            param.grad = grad
+        actor, actor_target, critics = compute.actor, compute.actor_target, compute.critics
+        like = critics.weights[0]  # dtype and device of the inputs
+        heads = self.critic.n_heads
+        online = slice(None, heads)
+        state_dim, action_dim, max_action = self.state_dim, self.action_dim, self.max_action
         # Losses accumulate as tensors so the loop never waits on a device sync (.item()).
         critic_sum = torch.zeros((), device=self.device)
         actor_sum = torch.zeros((), device=self.device)
@@ -399,36 +609,49 @@ class TD3:
                 t.to(self.device, non_blocking=True) for t in batch
             )
 
-            with torch.no_grad(), self._autocast():
-                noise = (torch.randn_like(action) * noise_std).clamp_(-clip, clip)
-                next_action = (self.actor_target(next_state) + noise).clamp_(
-                    -self.max_action, self.max_action
-                )
-                target_q = self.critic_target(next_state, next_action).amin(dim=0).float()
-            target_q = reward + not_done * discount * target_q
+            noise = (torch.randn_like(action) * noise_std).clamp_(-clip, clip)
+            actor_input = _with_ones(1, batch_size, state_dim, like)
+            actor_input[0, :, :-1] = next_state
+            pre_tanh = actor_target.output(actor_target.forward(actor_input))[0]
+            next_action = pre_tanh.tanh_().mul_(max_action).add_(noise)
+            # One forward of all four heads: the online ones on (s, a), the targets' on (s', a').
+            critic_input = _with_ones(2 * heads, batch_size, state_dim + action_dim, like)
+            critic_input[online, :, :state_dim] = state
+            critic_input[online, :, state_dim:-1] = action
+            critic_input[heads:, :, :state_dim] = next_state
+            critic_input[heads:, :, state_dim:-1] = next_action.clamp_(-max_action, max_action)
+            acts = critics.forward(critic_input)
+            # Q values in float32: a step's reward can be smaller than bf16's rounding of Q
+            # (2^-9 of it), and targets rounded to bf16 stop the driving task from learning.
+            q = critics.output(acts, fp32=True)
+            target_q = torch.addcmul(reward, not_done, q[heads:].amin(dim=0), value=discount)
 
-            with self._autocast():
-                current_q = self.critic(state, action)
             # Sum over heads of each head's MSE, i.e. Fujimoto's mse(Q1) + mse(Q2).
-            critic_loss = (current_q.float() - target_q).square().mean(dim=(1, 2)).sum()
-            self.critic_optimizer.zero_grad(set_to_none=True)
-            critic_loss.backward()
-            self.critic_optimizer.step()
-            critic_sum += critic_loss.detach()
+            error = q[online].sub_(target_q)
+            critic_sum += error.square().mean(dim=(1, 2)).sum()
+            critics.backward(acts, error.mul_(2 / batch_size), online)
+            compute.step("critic", self.critic_optimizer)
 
             if self.total_it % policy_freq == 0:
-                with self._autocast():
-                    actor_loss = -self.critic.q1(state, self.actor(state)).float().mean()
-                # Only the actor's gradients are wanted; autograd.grad skips the critic's weight
-                # gradients that backward() would compute and the next critic step would discard.
-                grads = torch.autograd.grad(actor_loss, self._actor_params)
-                for param, grad in zip(self._actor_params, grads, strict=True):
-                    param.grad = grad
-                self.actor_optimizer.step()
-                actor_sum += actor_loss.detach()
+                # d(-mean Q1(s, max_action * tanh(u)))/du, through the just-updated critic.
+                actor_input[0, :, :-1] = state
+                actor_acts = actor.forward(actor_input)
+                squashed = actor.output(actor_acts).tanh_()
+                # Head 0's input: its (s, a) of the critic step, now with the actor's action.
+                q1_input = critic_input[:1]
+                q1_input[..., state_dim:-1] = squashed * max_action
+                acts = critics.forward(q1_input)
+                q1 = critics.output(acts, slice(1))
+                actor_sum -= q1.mean()
+                grad_action = critics.backward(
+                    acts, torch.full_like(q1, -1 / batch_size), slice(1), weight_grads=False,
+                    input_columns=slice(state_dim, -1),
+                )
+                actor.backward(actor_acts, grad_action.mul_(1 - squashed.square()) * max_action)
+                compute.step("actor", self.actor_optimizer)
                 actor_updates += 1
-                with torch.no_grad():
-                    torch._foreach_lerp_(self._target_params, self._online_params, tau)
+                torch._foreach_lerp_(self._target_params, self._online_params, tau)
+                compute.refresh("actor_target", "critic_target")
 
         stats: dict[str, float] = {"updates": iterations, "actor_updates": actor_updates}
         if iterations:

@@ -1,11 +1,13 @@
 """Benchmark our TD3 against Stable-Baselines3's on the planner's network sizes; prints JSON.
 
-Measures updates/s of `TD3.train` (fp32 and bf16 autocast) and of SB3's `TD3.train` on
-pre-filled replay buffers (same 400-300 networks, the authors' hyper-parameters, sampling
-included), for batch sizes 256 and 500, `select_action` latency for one 59-dim state, and the
-env steps/s of the paper's training loop on scenario S1.
+Measures updates/s of `TD3.train` (precision "fp32" and "bf16", the default) and of SB3's
+`TD3.train` on pre-filled replay buffers (same 400-300 networks, the authors' hyper-parameters,
+sampling included), for batch sizes 256 and 500, `select_action` latency for one 59-dim state,
+and the env steps/s of the paper's training loop on scenario S1.
 Rounds alternate between the implementations; rates are medians over rounds and ratios are
-medians of back-to-back pairs, so drift in machine load hits both sides alike.
+medians of back-to-back pairs, so drift in machine load hits both sides alike. On a machine
+shared with other jobs, the best round of each (`best_*`) is the least disturbed measure; the
+load average before and after the run says how shared it was.
 
     python bench/td3.py [--quick] [--threads N]
 """
@@ -67,11 +69,11 @@ def _transitions(rng: np.random.Generator) -> dict[str, np.ndarray]:
     }
 
 
-def _ours(data: dict[str, np.ndarray], batch_size: int, bf16: bool) -> Callable[[int], None]:
+def _ours(data: dict[str, np.ndarray], batch_size: int, precision: str) -> Callable[[int], None]:
     buffer = ReplayBuffer(OBS_DIM, ACTION_DIM, BUFFER_ROWS, seed=0)
     buffer.add_batch(**data)
     agent = TD3(OBS_DIM, ACTION_DIM, 1.0, TD3Config(hidden=HIDDEN, batch_size=batch_size,
-                                                    bf16_autocast=bf16))
+                                                    precision=precision))
     return lambda n: agent.train(buffer, n)
 
 
@@ -100,8 +102,8 @@ def _rate(run: Callable[[int], None], updates: int) -> float:
 
 def _updates_per_s(batch_size: int, updates: int, rounds: int) -> dict[str, float]:
     data = _transitions(np.random.default_rng(0))
-    runs = {"ours_fp32": _ours(data, batch_size, bf16=False),
-            "ours_bf16": _ours(data, batch_size, bf16=True),
+    runs = {"ours_fp32": _ours(data, batch_size, "fp32"),
+            "ours_bf16": _ours(data, batch_size, "bf16"),
             "sb3": _sb3(data, batch_size)}
     for run in runs.values():
         run(max(updates // 10, 4))  # warm-up: allocator, MKL/oneDNN kernel selection
@@ -117,6 +119,9 @@ def _updates_per_s(batch_size: int, updates: int, rounds: int) -> dict[str, floa
     for key, (num, den) in pairs.items():
         ratios = [a / b for a, b in zip(rates[num], rates[den], strict=True)]
         out[key] = round(statistics.median(ratios), 2)
+    best = {name: max(r) for name, r in rates.items()}
+    out |= {f"best_{name}": round(rate, 1) for name, rate in best.items()}
+    out |= {f"best_{key}": round(best[num] / best[den], 2) for key, (num, den) in pairs.items()}
     return out
 
 
@@ -136,13 +141,15 @@ def _select_action_latency(calls: int) -> dict[str, float]:
 
 def _training_loop_s1(steps: int) -> dict[str, float]:
     """Env steps/s of the paper's loop on S1 (one update per env step, after each episode),
-    with the default policy's settings (batch 256, bf16) and the authors' (batch 500, fp32)."""
+    with the default policy's settings (batch 256, bf16) and the authors' (batch 500) in fp32 and
+    bf16 (the default precision)."""
     from arl_planner.training import run_training
     from arl_sim_bridge.env import ArlDrivingEnv
 
     out = {}
-    for name, config in (("batch256_bf16", TD3Config(batch_size=256, bf16_autocast=True)),
-                         ("batch500_fp32", TD3Config())):
+    for name, config in (("batch256_bf16", TD3Config(batch_size=256, precision="bf16")),
+                         ("batch500_fp32", TD3Config(precision="fp32")),
+                         ("batch500_bf16", TD3Config(precision="bf16"))):
         env = ArlDrivingEnv("s1")
         agent = TD3(OBS_DIM, ACTION_DIM, 1.0, config)
         buffer = ReplayBuffer(OBS_DIM, ACTION_DIM, steps, seed=0)
@@ -179,6 +186,7 @@ def main() -> None:
     torch.manual_seed(0)
     updates, rounds, calls = (40, 3, 2000) if args.quick else (150, 5, 10000)
 
+    load_before = os.getloadavg()[0]
     result = {
         "torch": torch.__version__,
         "stable_baselines3": stable_baselines3.__version__,
@@ -192,6 +200,8 @@ def main() -> None:
         "updates_per_s": {str(b): _updates_per_s(b, updates, rounds) for b in (256, 500)},
         "select_action": _select_action_latency(calls),
         "training_loop_s1_env_steps_per_s": _training_loop_s1(300 if args.quick else 2000),
+        "default_precision": TD3Config().precision,
+        "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
     }
     print(json.dumps(result, indent=2))
 

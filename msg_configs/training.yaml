@@ -14,4 +14,6 @@ train_every_episode: true   # train after each episode for as many updates as it
 eval_freq: 10000            # evaluate the deterministic policy every this many steps
 eval_episodes: 10
 buffer_size: 1000000
-td3: {}                     # overrides of TD3Config, e.g. {batch_size: 256, hidden: [256, 256]}
+# Overrides of TD3Config, e.g. {batch_size: 256, hidden: [256, 256]}; {precision: fp32} runs
+# the update in float32, as before the bf16 default (bf16 matmuls, float32 weights and Adam).
+td3: {}

@@ -196,3 +196,23 @@ def test_untrained_agent_round_trips(tmp_path: Path) -> None:
     loaded, info = TD3.load(path, expected_layout_hash=LAYOUT, device="cpu")
     assert info.total_it == 0 and loaded.max_action == 2.0
     assert loaded.train(FixedBatch(), iterations=2)["actor_updates"] == 1
+
+
+def test_shipped_default_policy_still_loads_and_trains() -> None:
+    # Written before TD3Config.precision replaced bf16_autocast: read as the fp32 update.
+    path = Path(__file__).resolve().parents[2] / "arl_planner" / "default_policy"
+    agent, info = TD3.load(path, expected_layout_hash=None)
+    assert info.config.precision == "fp32" and info.config.hidden == (256, 256)
+    g = torch.Generator().manual_seed(0)
+    batch = (torch.rand(256, 59, generator=g), torch.rand(256, 2, generator=g) * 2 - 1,
+             torch.rand(256, 59, generator=g), torch.randn(256, 1, generator=g),
+             torch.ones(256, 1))
+
+    class Sampler:
+        def sample(self, batch_size: int) -> tuple[torch.Tensor, ...]:
+            return batch
+
+    stats = agent.train(Sampler(), iterations=2)
+    assert np.isfinite(stats["critic_loss"]) and stats["actor_updates"] == 1
+    actor, _ = load_actor_only(path)
+    assert actor.act(np.zeros(59)).shape == (2,)

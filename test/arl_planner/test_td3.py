@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from arl_planner.td3 import TD3, Actor, Critic, TD3Config
+from arl_planner.td3 import TD3, Actor, Critic, TD3Config, _relu_, _relu_grad
 
 STATE_DIM, ACTION_DIM, MAX_ACTION, BATCH = 4, 2, 1.5, 6
 
@@ -17,9 +17,9 @@ STATE_DIM, ACTION_DIM, MAX_ACTION, BATCH = 4, 2, 1.5, 6
 class FixedBatch:
     """A stand-in replay buffer whose sample() always returns the same mini-batch."""
 
-    def __init__(self, seed: int = 0) -> None:
+    def __init__(self, seed: int = 0, batch: tuple[torch.Tensor, ...] | None = None) -> None:
         g = torch.Generator().manual_seed(seed)
-        self.batch = (
+        self.batch = batch or (
             torch.rand(BATCH, STATE_DIM, generator=g),
             (torch.rand(BATCH, ACTION_DIM, generator=g) * 2 - 1) * MAX_ACTION,
             torch.rand(BATCH, STATE_DIM, generator=g),
@@ -28,7 +28,7 @@ class FixedBatch:
         )
 
     def sample(self, batch_size: int) -> tuple[torch.Tensor, ...]:
-        assert batch_size == BATCH
+        assert batch_size == len(self.batch[0])
         return tuple(t.clone() for t in self.batch)
 
 
@@ -102,8 +102,8 @@ def critic_loss_ref(cp, atp, ctp, batch, noise, cfg):
     return ((q1 - target_q) ** 2).mean() + ((q2 - target_q) ** 2).mean()
 
 
-def test_two_iterations_match_independent_computation() -> None:
-    agent = small_agent()
+def test_two_fp32_iterations_match_independent_computation() -> None:
+    agent = small_agent(precision="fp32")
     cfg = agent.config
     batch = FixedBatch().batch
     cp, ap = critic_params(agent.critic), actor_params(agent.actor)
@@ -187,18 +187,82 @@ def test_train_arguments_override_config() -> None:
         assert torch.equal(p, q)
 
 
-def test_bf16_autocast_trains_with_fp32_weights() -> None:
-    agent = small_agent(bf16_autocast=True)
+def test_bf16_update_matches_the_fp32_update_within_bf16_rounding() -> None:
+    # One critic and one actor step on a fixed batch, from the same weights and noise: the
+    # gradients the two precisions hand Adam differ by bf16 rounding only.
+    g = torch.Generator().manual_seed(0)
+    batch = (torch.rand(64, STATE_DIM, generator=g), torch.rand(64, ACTION_DIM, generator=g),
+             torch.rand(64, STATE_DIM, generator=g), torch.randn(64, 1, generator=g),
+             torch.ones(64, 1))
+    runs = {}
+    for precision in ("fp32", "bf16"):
+        agent = small_agent(precision=precision, hidden=(64, 48), batch_size=64, policy_freq=1)
+        torch.manual_seed(1)
+        stats = agent.train(FixedBatch(batch=batch), iterations=1)
+        grads = {name: p.grad.clone() for module in (agent.actor, agent.critic)
+                 for name, p in module.named_parameters()}
+        runs[precision] = stats, grads, agent
+    (stats32, grads32, _), (stats16, grads16, agent16) = runs["fp32"], runs["bf16"]
+    assert stats16["critic_loss"] == pytest.approx(stats32["critic_loss"], rel=1e-2)
+    assert stats16["actor_loss"] == pytest.approx(stats32["actor_loss"], rel=3e-2)
+    for name, want in grads32.items():
+        error = (grads16[name] - want).norm() / want.norm()
+        # 8 mantissa bits, and sums over the batch that partly cancel: a few % at most.
+        assert error < 0.1, f"{name}: bf16 gradient off by {error:.3f} of its norm"
+    # Weights, gradients and Adam state stay float32.
+    state = agent16.critic_optimizer.state[agent16.critic.weights[0]]
+    assert all(t.dtype == torch.float32 for t in (*grads16.values(), state["exp_avg"],
+                                                   state["exp_avg_sq"]))
+    assert all(p.dtype == torch.float32 for p in agent16.actor_target.parameters())
+    assert agent16.select_action(np.zeros(STATE_DIM)).dtype == np.float32
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+def test_actor_and_targets_update_every_policy_freq_steps(precision: str) -> None:
+    agent = small_agent(precision=precision, policy_freq=3, tau=0.1)
+    networks = (agent.actor, agent.critic, agent.actor_target, agent.critic_target)
+    for it in range(1, 7):
+        actor, critic, actor_target, critic_target = (
+            [p.detach().clone() for p in m.parameters()] for m in networks)
+        stats = agent.train(FixedBatch(), iterations=1)
+        assert stats["actor_updates"] == (it % 3 == 0)
+        assert not any(torch.equal(p, q)
+                       for p, q in zip(critic, agent.critic.parameters(), strict=True))
+        moved = [not torch.equal(p, q)
+                 for p, q in zip(actor, agent.actor.parameters(), strict=True)]
+        assert all(moved) if it % 3 == 0 else not any(moved)
+        for before, target, online in ((actor_target, agent.actor_target, agent.actor),
+                                       (critic_target, agent.critic_target, agent.critic)):
+            for old, new, source in zip(before, target.parameters(), online.parameters(),
+                                        strict=True):
+                want = torch.lerp(old, source.detach(), 0.1) if it % 3 == 0 else old
+                torch.testing.assert_close(new, want, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float32])
+def test_relu_on_the_bit_pattern_is_exact(dtype: torch.dtype) -> None:
+    x = torch.tensor([-3.0, -1e-30, -0.0, 0.0, 1e-30, 2.5, -1e38, 1e38]).to(dtype)
+    grad = torch.arange(1.0, 9.0).to(dtype)
+    out = _relu_(x.clone())
+    assert torch.equal(out, torch.relu(x)) and not out.signbit().any()  # -0.0 becomes +0.0
+    assert torch.equal(_relu_grad(grad, torch.relu(x)), torch.where(x > 0, grad, 0))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+def test_trains_on_cuda(precision: str) -> None:
+    agent = small_agent(precision=precision, device="cuda")
     stats = agent.train(FixedBatch(), iterations=4)
     assert np.isfinite(stats["critic_loss"]) and np.isfinite(stats["actor_loss"])
-    assert all(p.dtype == torch.float32 for p in agent.critic.parameters())
-    assert agent.select_action(np.zeros(STATE_DIM)).dtype == np.float32
+    assert agent.select_action(np.zeros(STATE_DIM)).shape == (ACTION_DIM,)
 
 
 def test_select_action_single_and_batch() -> None:
     agent = small_agent()
     states = np.random.default_rng(0).random((5, STATE_DIM))
-    single = agent.select_action(states[0])
+    threads = torch.get_num_threads()
+    single = agent.select_action(states[0])  # on one thread, then back to the caller's count
+    assert torch.get_num_threads() == threads
     batch = agent.select_action(states)
     assert single.shape == (ACTION_DIM,) and single.dtype == np.float32
     assert batch.shape == (5, ACTION_DIM)
@@ -252,7 +316,8 @@ def test_forward_follows_copied_and_loaded_parameters() -> None:
         ({"batch_size": True}, "batch_size must be a positive int, got True"),
         ({"lr": float("nan")}, "lr must be a finite number > 0, got nan"),
         ({"lr": "1e-3"}, "lr must be a finite number > 0, got '1e-3'"),
-        ({"bf16_autocast": 1}, "bf16_autocast must be a bool, got 1"),
+        ({"precision": "fp16"}, "precision must be one of 'bf16', 'fp32', got 'fp16'"),
+        ({"precision": ["bf16"]}, r"precision must be one of 'bf16', 'fp32', got \['bf16'\]"),
     ],
 )
 def test_config_validation(overrides: dict, message: str) -> None:
@@ -264,7 +329,16 @@ def test_config_defaults_and_from_dict() -> None:
     cfg = TD3Config()
     assert (cfg.hidden, cfg.lr, cfg.discount, cfg.tau) == ((400, 300), 1e-3, 0.99, 0.005)
     assert (cfg.policy_noise, cfg.noise_clip, cfg.policy_freq) == (0.5, 0.2, 2)
-    assert (cfg.batch_size, cfg.expl_noise, cfg.bf16_autocast) == (500, 0.1, False)
+    assert (cfg.batch_size, cfg.expl_noise, cfg.precision) == (500, 0.1, "bf16")
     assert TD3Config.from_dict({"hidden": [64, 64]}).hidden == (64, 64)
     with pytest.raises(ValueError, match=r"unknown TD3Config keys \['hiden'\]"):
         TD3Config.from_dict({"hiden": [64]})
+
+
+def test_config_reads_the_older_bf16_autocast_key() -> None:
+    # Checkpoints written before `precision` existed store bf16_autocast instead.
+    assert TD3Config.from_dict({"bf16_autocast": False}).precision == "fp32"
+    assert TD3Config.from_dict({"bf16_autocast": True}).precision == "bf16"
+    for bad in ({"bf16_autocast": 1}, {"bf16_autocast": False, "precision": "bf16"}):
+        with pytest.raises(ValueError, match=r"bf16_autocast .* must be a bool given without"):
+            TD3Config.from_dict(bad)
