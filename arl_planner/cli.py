@@ -53,6 +53,8 @@ def _train(args: argparse.Namespace) -> int:
     for key in ("steps", "scenario", "seed"):
         if getattr(args, key) is not None:
             overrides[key] = getattr(args, key)
+    if "," in overrides.get("scenario", ""):
+        overrides["scenario"] = overrides["scenario"].split(",")
     if args.batch_size is not None:
         overrides["td3"] = {"batch_size": args.batch_size}
     if args.from_bag:
@@ -71,7 +73,8 @@ def _train(args: argparse.Namespace) -> int:
     print(f"training {model.name} ({model.description}) on {model.scenario} for "
           f"{model.steps} steps -> {out}", file=sys.stderr)
     summary = train_model(model, out, resume=args.resume, threads=args.threads,
-                          command=["arl", *sys.argv[1:]])
+                          command=["arl", *sys.argv[1:]],
+                          checkpoint_every_s=args.checkpoint_every)
     print(json.dumps(summary))
     return 0
 
@@ -174,11 +177,16 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train a model variant (msg_configs/models)")
     train.add_argument("--model", default="m1", help="m1..m4 or a model YAML path")
     train.add_argument("--steps", type=int, help="environment steps (overrides the model's)")
-    train.add_argument("--scenario", help="scenario to train on (overrides the model's)")
+    train.add_argument("--scenario", help="scenario to train on, or several comma-separated "
+                       "(one drawn per episode); overrides the model's")
     train.add_argument("--seed", type=int, help="seed (overrides the model's)")
     train.add_argument("--batch-size", type=int, help="TD3 batch size (overrides the model's)")
     train.add_argument("--out", type=Path, help="run directory (default runs/<model>)")
-    train.add_argument("--resume", type=Path, help="checkpoint directory to continue from")
+    train.add_argument("--resume", type=Path, help="checkpoint to start a new run from (fine-"
+                       "tuning); a stopped run continues by itself when trained into its "
+                       "--out again")
+    train.add_argument("--checkpoint-every", type=float, default=300.0, metavar="SECONDS",
+                       help="wall seconds between the run's resume states (default 300)")
     train.add_argument("--threads", type=int, help="torch threads")
     train.add_argument("--from-bag", type=Path, nargs="+", metavar="BAG",
                        help="offline: TD3 updates on the recorded transitions of these bags, "

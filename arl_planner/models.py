@@ -28,7 +28,8 @@ class ModelConfig:
     steps: int = field(doc="environment steps of the offline phase", ge=1)
     lateral_reward: bool = field(doc="multiply progress by the lateral factor")
     scenario_overrides: dict = field(doc="merged into the scenario for training and eval")
-    scenario: str = field(doc="scenario trained on")
+    scenario: str | tuple[str, ...] = field(
+        doc="scenario trained on, or a list of them: a scenario drawn per episode")
     seed: int = field(doc="seed of torch, the env and exploration", ge=0)
     start_timesteps: int = field(doc="random warm-up steps", ge=0)
     train_every_episode: bool = field(doc="train after each episode (else after each step)")

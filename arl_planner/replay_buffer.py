@@ -44,7 +44,8 @@ class ReplayBuffer:
         """Row the next transition is written to."""
         self.size = 0
         """Number of valid rows."""
-        self._rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(seed)
+        """The buffer's own sampling generator (its state is part of a resumable run)."""
 
     def __len__(self) -> int:
         """Number of transitions held (at most `capacity`)."""
@@ -142,7 +143,7 @@ class ReplayBuffer:
             raise ValueError("cannot sample from an empty replay buffer")
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
-        index = (rng or self._rng).integers(0, self.size, size=batch_size)
+        index = (rng or self.rng).integers(0, self.size, size=batch_size)
         # np.take into fresh arrays, then zero-copy torch views of them.
         return (
             torch.from_numpy(np.take(self.state, index, axis=0)),

@@ -7,6 +7,7 @@ identical inputs on ROS. Registered as ``ArlDriving-v0``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -119,7 +120,7 @@ class ArlDrivingEnv(gym.Env):
 
     def _info(self, frame: Frame, result: StepResult | None) -> dict:
         world = self.world
-        info = {"map_seed": world.road.seed, "step": world.steps,
+        info = {"scenario": self.scenario.name, "map_seed": world.road.seed, "step": world.steps,
                 "route_completion": world.route_completion(), "speed": frame.odom.speed,
                 "episode_reward": self._episode_reward, "outcome": world.outcome}
         if result is not None:
@@ -145,3 +146,69 @@ class ArlDrivingEnv(gym.Env):
     def close(self) -> None:
         """Release the renderer."""
         self._renderer = None
+
+
+class ScenarioMixture(gym.Env):
+    """Several scenarios as one env: each episode draws its scenario uniformly, then its map as
+    :class:`ArlDrivingEnv` does.
+
+    The scenarios' envs share this env's ``np_random``, so one generator decides every episode
+    (scenario, map, spawn lane, traffic): seeding the mixture, or restoring that generator's
+    state, repeats its episodes exactly. Infos carry the episode's ``scenario``.
+
+    Args:
+        scenarios: Two or more distinct scenario names or YAML paths.
+        map_seeds: Map seeds of every scenario; default: the training range.
+        overrides: Nested overrides applied to every scenario.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": []}
+
+    def __init__(self, scenarios: Sequence[str], *, map_seeds: range | list[int] | None = None,
+                 overrides: dict | None = None) -> None:
+        super().__init__()
+        names = list(scenarios)
+        if len(names) < 2 or len(set(names)) != len(names):
+            raise ValueError(f"a scenario mixture needs two or more distinct scenarios, got "
+                             f"{names}")
+        self.envs = {name: ArlDrivingEnv(name, map_seeds=map_seeds, overrides=overrides)
+                     for name in names}
+        first = self.envs[names[0]]
+        self.observation_space, self.action_space = first.observation_space, first.action_space
+        self.current: ArlDrivingEnv | None = None
+        """The env of the running episode."""
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None
+              ) -> tuple[np.ndarray, dict]:
+        """Start an episode; ``options`` may pick its ``scenario`` and ``map_seed``."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        names = list(self.envs)
+        name = options.pop("scenario", None)
+        if name is None:
+            name = names[int(self.np_random.integers(len(names)))]
+        elif name not in self.envs:
+            raise ValueError(f"scenario {name!r} is not in this mixture, expected one of {names}")
+        self.current = self.envs[name]
+        self.current.np_random = self.np_random
+        return self.current.reset(options=options)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Step the running episode's scenario."""
+        if self.current is None:
+            raise RuntimeError("step() called before reset()")
+        return self.current.step(action)
+
+    def last_frame(self) -> Frame:
+        """The running episode's current frame (see :meth:`ArlDrivingEnv.last_frame`)."""
+        if self.current is None:
+            raise RuntimeError("last_frame() called before reset()")
+        return self.current.last_frame()
+
+
+def make_env(scenario: str | Sequence[str], *, map_seeds: range | list[int] | None = None,
+             overrides: dict | None = None) -> ArlDrivingEnv | ScenarioMixture:
+    """One scenario's env for a name or path, a :class:`ScenarioMixture` for a list of them."""
+    if isinstance(scenario, str):
+        return ArlDrivingEnv(scenario, map_seeds=map_seeds, overrides=overrides)
+    return ScenarioMixture(scenario, map_seeds=map_seeds, overrides=overrides)

@@ -7,7 +7,8 @@ training: static            # static, or adaptive: the adaptive module keeps tra
 steps: 1000000              # environment steps of the offline phase
 lateral_reward: false
 scenario_overrides: {}      # merged into the scenario, e.g. {reward: {out_of_road: -5.0}}
-scenario: s1                # scenario trained on (training map seeds 0..999)
+scenario: s1                # scenario trained on (training map seeds 0..999), or a list of
+                            # them, e.g. [s1, s2]: each episode draws one uniformly
 seed: 0
 start_timesteps: 10000      # random warm-up steps
 train_every_episode: true   # train after each episode for as many updates as it had steps
