@@ -79,6 +79,18 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    """Train, evaluate and tabulate the paper's four models."""
+    from arl_planner.reproduce import reproduce
+
+    table = reproduce(args.runs, budget=args.budget, seeds=args.seeds, models=args.models,
+                      episodes=args.episodes, threads=args.threads, train_only=args.train_only)
+    if table:
+        print(json.dumps({name: {s: round(r["success"], 3) for s, r in row.items()}
+                          for name, row in table["rows"].items()}))
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     """Evaluate a policy on scenarios over held-out maps."""
     from arl_planner.evaluation import evaluate, format_table, plot_report
@@ -198,15 +210,33 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--policy", default="default", help=POLICY_HELP)
     evaluate.add_argument("--scenarios", nargs="+", default=["s1", "s2", "s3", "s4", "s5"])
     evaluate.add_argument("--episodes", type=int, default=20, help="episodes per scenario")
-    evaluate.add_argument("--adaptive", action="store_true",
-                          help="keep training with the adaptive module while evaluating "
-                               "(TD3 checkpoints only)")
+    mode = evaluate.add_mutually_exclusive_group()
+    mode.add_argument("--adaptive", action="store_true", default=None,
+                      help="keep training with the adaptive module while evaluating (TD3 "
+                           "checkpoints only; the default for models with training: adaptive)")
+    mode.add_argument("--static", dest="adaptive", action="store_false",
+                      help="evaluate the checkpoint as it is, even a model trained to adapt")
     evaluate.add_argument("--seed", type=int, default=0, help="base reset seed")
     evaluate.add_argument("--json", type=Path, help="write the full report as JSON")
     evaluate.add_argument("--plot", type=Path, help="write a bar chart PNG")
     evaluate.add_argument("--threads", type=int, help="torch threads")
     evaluate.add_argument("--quiet", action="store_true", help="no per-episode lines")
     evaluate.set_defaults(func=_eval)
+
+    repro = sub.add_parser("reproduce", help="train, evaluate and tabulate the paper's models "
+                           "(resumes where it stopped)")
+    repro.add_argument("--budget", choices=["quarter", "full"], default="quarter",
+                       help="quarter: 250k/500k steps (M1, M3 / M2, M4); full: the paper's "
+                            "1e6/2e6")
+    repro.add_argument("--seeds", type=int, default=2, help="training seeds per model")
+    repro.add_argument("--models", nargs="+", default=["m1", "m2", "m3", "m4"],
+                       choices=["m1", "m2", "m3", "m4"])
+    repro.add_argument("--episodes", type=int, default=200, help="held-out maps per scenario")
+    repro.add_argument("--runs", type=Path, default=Path("runs") / "reproduce",
+                       help="where runs, evaluations and results go (default runs/reproduce)")
+    repro.add_argument("--threads", type=int, help="torch threads")
+    repro.add_argument("--train-only", action="store_true", help="stop after training")
+    repro.set_defaults(func=_reproduce)
 
     stack = sub.add_parser("stack", help="run the ROS 2 nodes together (no ros2 launch needed)")
     stack.add_argument("--scenario", default="s1", help="scenario name or YAML path")

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from arl_planner.adaptive import AdaptiveModule
 from arl_planner.baseline import PurePursuitDriver
@@ -25,7 +26,7 @@ from arl_planner.metrics import EpisodeRecord, summarise
 from arl_planner.observation import default_layout
 from arl_planner.policy import resolve_policy
 from arl_planner.replay_buffer import ReplayBuffer
-from arl_planner.td3 import TD3, PolicyInfo, load_actor_only
+from arl_planner.td3 import TD3, PolicyInfo, load_actor_only, read_policy_info
 from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
 from arl_sim_bridge.expert import ExpertDriver
 from arl_sim_bridge.reward import OUTCOMES
@@ -95,6 +96,7 @@ def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
                   progress: bool) -> dict[str, Any]:
     adaptive = driver.agent is not None
     if adaptive:
+        torch.manual_seed(seed)  # the updates' target-policy noise: adaptive runs repeat exactly
         agent = driver.agent
         module = AdaptiveModule(driver.info.train_avg_reward)
         buffer = ReplayBuffer(default_layout().size, 2, ADAPTIVE_BUFFER, seed=seed)
@@ -130,6 +132,10 @@ def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
                   f"reward {record.reward:8.1f}  route {100 * record.route_completion:5.1f} %  "
                   f"{record.steps} steps", file=sys.stderr, flush=True)
     summary = summarise(records, dt=env.world.dt)
+    # Per episode, for comparisons paired on the maps (McNemar's test, bootstraps over maps).
+    summary["records"] = [{"map_seed": r.map_seed, "outcome": r.outcome,
+                           "reward": round(r.reward, 3), "steps": r.steps,
+                           "route_completion": round(r.route_completion, 4)} for r in records]
     if adaptive:
         summary["adaptive"] = {"sessions": len(sessions),
                                "updates": sum(s["updates"] for s in sessions if s["trained"]),
@@ -137,10 +143,21 @@ def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
     return summary
 
 
-def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *, adaptive: bool = False,
-             seed: int = 0, progress: bool = True) -> dict[str, Any]:
+def trains_adaptively(policy: str | Path) -> bool:
+    """Whether ``policy`` is a checkpoint of a model trained to run adaptively (its model's
+    ``training: adaptive``, as the paper's M3 and M4): what ``arl eval`` and the stack run it as
+    unless told ``--static``."""
+    if isinstance(policy, str) and policy in RULE_DRIVERS:
+        return False
+    info = read_policy_info(resolve_policy(policy), expected_layout_hash=None)
+    return info.metadata.get("training") == "adaptive"
+
+
+def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
+             adaptive: bool | None = None, seed: int = 0,
+             progress: bool = True) -> dict[str, Any]:
     """Evaluate ``policy`` (see :func:`make_driver`) on each scenario for ``episodes`` held-out
-    maps.
+    maps, with the adaptive module when ``adaptive`` (default: :func:`trains_adaptively`).
 
     Returns:
         ``{"policy", "driver", "adaptive", "episodes", "seed", "scenarios": {name: summary}}``
@@ -154,6 +171,8 @@ def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *, adaptiv
     """
     if episodes <= 0:
         raise ValueError(f"episodes is {episodes}, expected a positive number")
+    if adaptive is None:
+        adaptive = trains_adaptively(policy)
     driver = make_driver(policy, adaptive=adaptive)  # refuses a bad policy before any episode
     name, results = driver.name, {}
     for i, scenario in enumerate(scenarios):

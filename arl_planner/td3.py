@@ -819,6 +819,19 @@ def load_actor_only(
     return actor.to(device).eval().requires_grad_(False), info
 
 
+def read_policy_info(
+    directory: str | os.PathLike[str], *, expected_layout_hash: str | None
+) -> PolicyInfo:
+    """Read and validate a checkpoint's policy.json alone (no tensors).
+
+    Raises:
+        CheckpointError: naming the missing file, bad key or hash.
+    """
+    path = Path(directory)
+    _require_files(path, [POLICY_FILE])
+    return _read_policy(path, expected_layout_hash)[0]
+
+
 def _atomic_save(tensors: Mapping[str, torch.Tensor], target: Path) -> None:
     tmp = target.with_name(f".{target.name}.tmp")
     save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp))

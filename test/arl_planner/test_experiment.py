@@ -62,12 +62,18 @@ def test_resume_continues_the_step_count(run, tmp_path):
 
 def test_static_and_adaptive_evaluation(run):
     root, _, _ = run
-    static = evaluate(root / "out" / "last", ["straight"], 2, progress=False)
+    static = evaluate(root / "out" / "last", ["straight"], 2, adaptive=False, progress=False)
     result = static["scenarios"]["straight"]
     assert result["episodes"] == 2
+    assert [r["map_seed"] for r in result["records"]] == [100_000, 100_001]
     assert sum(o["count"] for o in result["outcomes"].values()) == 2
     assert "adaptive" not in result
-    adaptive = evaluate(root / "out" / "last", ["straight"], 2, adaptive=True, progress=False)
+    # A model with training: adaptive is evaluated adaptively unless told otherwise, and an
+    # adaptive evaluation repeats exactly.
+    adaptive = evaluate(root / "out" / "last", ["straight"], 2, progress=False)
+    assert adaptive["adaptive"] is True
+    again = evaluate(root / "out" / "last", ["straight"], 2, adaptive=True, progress=False)
+    assert again["scenarios"] == adaptive["scenarios"]
     stats = adaptive["scenarios"]["straight"]["adaptive"]
     assert stats["sessions"] == len(stats["log"])
     assert all(entry["rule"] in {"significant_drop", "subtle_drop", "batch_cycle"}
