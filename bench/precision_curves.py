@@ -76,6 +76,8 @@ def main() -> None:
     parser.add_argument("--png", type=Path,
                         default=Path("docs") / "figures" / "td3_precision_curves.png")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--plot-only", action="store_true",
+                        help="plot the runs already in --runs/{fp32,bf16}, train nothing")
     args = parser.parse_args()
     if args.steps <= 0:
         parser.error(f"--steps must be positive, got {args.steps}")
@@ -84,7 +86,8 @@ def main() -> None:
         model = load_model("default", {"name": f"default_{precision}", "steps": args.steps,
                                        "td3": {"precision": precision}})
         runs[precision] = args.runs / precision
-        train_model(model, runs[precision], threads=args.threads)
+        if not args.plot_only:
+            train_model(model, runs[precision], threads=args.threads)
     print(json.dumps({"steps": args.steps, "png": str(args.png),
                       "runs": _plot(runs, args.png, args.steps)}, indent=2))
 
