@@ -131,7 +131,8 @@ class Planner(LifecycleNode):
         self._watchdog_fired = False
         self._logged_at = 0.0
         qos = self._qos
-        self.cmd_pub = self.create_lifecycle_publisher(Joy, self.topics.cmd.name, qos["cmd"])
+        self.cmd_pub = self.create_lifecycle_publisher(Joy, self.topics.cmd.name, qos["cmd"],
+                                                       **ros_io.HOT_PATH_PUB)
         self.status_pub = self.create_lifecycle_publisher(
             DiagnosticArray, self.topics.planner_status.name, qos["planner_status"])
         self.obs_pub = self.create_lifecycle_publisher(
@@ -158,9 +159,10 @@ class Planner(LifecycleNode):
             self._entities.append(self.create_subscription(
                 MSG_TYPES[key], self.topics.topics[key].name,
                 lambda msg, key=key: self._on_part(key, msg), qos[key],
-                raw=key in ros_io.WIRE_KEYS))
+                raw=key in ros_io.WIRE_KEYS, **ros_io.HOT_PATH_SUB))
         self._entities.append(self.create_subscription(
-            DiagnosticArray, self.topics.episode_step.name, self._on_step, qos["episode_step"]))
+            DiagnosticArray, self.topics.episode_step.name, self._on_step, qos["episode_step"],
+            **ros_io.HOT_PATH_SUB))
         self._subscribed = True
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:

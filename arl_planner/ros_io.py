@@ -21,6 +21,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Odometry, Path
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Joy, LaserScan
@@ -36,6 +37,14 @@ MAP_FRAME = "map"
 BASE_FRAME = "base_link"
 _NUDGES = (0, 1, -1, 2, -2, 3, -3, 4, -4)
 
+
+HOT_PATH_PUB = {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)}
+HOT_PATH_SUB = {"event_callbacks": SubscriptionEventCallbacks(use_default_callbacks=False)}
+"""Keyword arguments of the bridge's and the planner's publishers and subscriptions: without
+rclpy's default QoS-event handlers (incompatible-QoS and -type warnings). Each handler is a
+waitable that the executor adds to its wait set on every wake-up, in Python: dropping them cuts
+the CPU time per lockstep step of each node by about a quarter (bench/stack.py). QoS mismatches
+with outside tools show in ``ros2 topic info -v``; every QoS of the stack is topics.yaml's."""
 
 BURST_DEPTH = 1000
 """History depth of endpoints that must not drop a burst: the recorder's readers, the bag
@@ -106,13 +115,7 @@ def quaternion_yaw(q: Quaternion) -> float:
     return 2.0 * math.atan2(q.z, q.w)
 
 
-def yaw_quaternion(yaw: float) -> Quaternion:
-    """A z-axis quaternion whose :func:`quaternion_yaw` is ``yaw`` bit for bit.
-
-    Exact for yaw in (-2 pi, 2 pi]; outside that range the yaw comes back wrapped by 2 pi.
-    """
-    half = yaw / 2.0
-    z0, w0 = math.sin(half), math.cos(half)
+def _exact_zw(half: float, z0: float, w0: float) -> tuple[float, float]:
     # sin/cos/atan2 each round, so the plain quaternion can miss the yaw by an ulp or two;
     # a few ulps of z and w (|q| stays 1 to 1e-15) reach the exact value.
     for dz in _NUDGES:
@@ -120,8 +123,28 @@ def yaw_quaternion(yaw: float) -> Quaternion:
         for dw in _NUDGES:
             w = _ulps(w0, dw)
             if math.atan2(z, w) == half:
-                return Quaternion(x=0.0, y=0.0, z=z, w=w)
-    return Quaternion(x=0.0, y=0.0, z=z0, w=w0)
+                return z, w
+    return z0, w0
+
+
+def yaw_quaternion(yaw: float) -> Quaternion:
+    """A z-axis quaternion whose :func:`quaternion_yaw` is ``yaw`` bit for bit.
+
+    Exact for yaw in (-2 pi, 2 pi]; outside that range the yaw comes back wrapped by 2 pi.
+    """
+    z, w = yaw_zw(np.array([yaw]))[0].tolist()  # the same numbers as a Path's poses
+    return Quaternion(x=0.0, y=0.0, z=z, w=w)
+
+
+def yaw_zw(yaws: np.ndarray) -> np.ndarray:
+    """(N, 2) ``z, w`` of the quaternions :func:`yaw_quaternion` gives for ``yaws``: the
+    vectorised sin and cos, and the ulp search only where they miss."""
+    half = np.asarray(yaws, dtype=float).reshape(-1) / 2.0
+    zw = np.column_stack([np.sin(half), np.cos(half)])
+    for i, (h, z, w) in enumerate(zip(half.tolist(), *zw.T.tolist(), strict=True)):
+        if math.atan2(z, w) != h:
+            zw[i] = _exact_zw(h, z, w)
+    return zw
 
 
 def _ulps(value: float, n: int) -> float:
@@ -193,9 +216,8 @@ def path_bytes(poses: np.ndarray, stamp_ns: int) -> bytes:
     ``serialize_message(path_message(poses, stamp_ns))`` gives (with zero padding), built
     without message objects."""
     poses = np.asarray(poses, dtype=float).reshape(-1, 3)
-    quats = [yaw_quaternion(yaw) for yaw in poses[:, 2].tolist()]
-    zw = np.array([(q.z, q.w) for q in quats], dtype=float).reshape(-1, 2)
-    return path_wire.encode_path(np.column_stack([poses[:, :2], zw]), stamp_ns, MAP_FRAME)
+    return path_wire.encode_path(np.column_stack([poses[:, :2], yaw_zw(poses[:, 2])]), stamp_ns,
+                                 MAP_FRAME)
 
 
 def path_message(poses: np.ndarray, stamp_ns: int) -> Path:

@@ -82,11 +82,13 @@ class SimBridge(Node):
         self.sim = Stepper(param("scenario").value, param("seed").value)
         self.topics = default_topics()
         self.pubs = {key: self.create_publisher(ros_io.message_type(spec.type), spec.name,
-                                                ros_io.qos_profile(spec.qos))
+                                                ros_io.qos_profile(spec.qos),
+                                                **ros_io.HOT_PATH_PUB)
                      for key, spec in self.topics.topics.items()
                      if key not in NOT_PUBLISHED}
         cmd = self.topics.cmd
-        self.create_subscription(Joy, cmd.name, self._on_cmd, ros_io.qos_profile(cmd.qos))
+        self.create_subscription(Joy, cmd.name, self._on_cmd, ros_io.qos_profile(cmd.qos),
+                                 **ros_io.HOT_PATH_SUB)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.finished = False
         self.started = False

@@ -11,7 +11,7 @@ With ``--realtime-seconds N`` it also runs the stack in realtime mode for N seco
 whether it held 10 Hz: the mean rate, the periods between step reports (max, and the largest
 deviation from 100 ms) and the late steps (a period over 1.5 x 100 ms: a missed deadline).
 
-    python bench/stack.py [--scenario straight] [--episodes 3] [--policy DIR]
+    python bench/stack.py [--scenario s1] [--episodes 3] [--policy DIR]
                           [--realtime-seconds 180]
 """
 
@@ -21,7 +21,6 @@ import argparse
 import json
 import os
 import platform
-import tempfile
 import time
 from pathlib import Path
 
@@ -34,18 +33,11 @@ from rclpy.signals import SignalHandlerOptions
 
 from arl_planner import ros_io
 from arl_planner.observation import default_layout
+from arl_planner.policy import DEFAULT_POLICY
 from arl_planner.stack import Processes, StackOptions, isolated_domain_id, node_commands, ros_env
-from arl_planner.td3 import TD3, TD3Config, load_actor_only
+from arl_planner.td3 import load_actor_only
 from arl_planner.topics import default_topics
 from arl_sim_bridge.env import ArlDrivingEnv
-
-
-def _tiny_policy(directory: Path) -> Path:
-    TD3(59, 2, 1.0, TD3Config(hidden=(400, 300))).save(directory, metadata={
-        "observation_layout_hash": default_layout().layout_hash, "train_avg_reward": 0.0,
-        "steps_trained": 0})
-    return directory
-
 
 REALTIME_PERIOD_S = 0.1  # the bridge's default rate, 10 Hz
 LATE_FACTOR = 1.5  # a period longer than this many periods missed its deadline
@@ -146,25 +138,24 @@ def inprocess_run(scenario: str, steps: int, seed: int, policy: Path) -> dict:
 def main() -> None:
     """Parse arguments, run both measurements and print one JSON object."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="straight")
+    parser.add_argument("--scenario", default="s1")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--policy", type=Path,
-                        help="checkpoint (default: a 400-300 actor initialised from --seed)")
+    parser.add_argument("--policy", type=Path, default=DEFAULT_POLICY,
+                        help="checkpoint (default: the shipped default policy, which drives)")
     parser.add_argument("--timeout", type=float, default=300.0)
     parser.add_argument("--realtime-seconds", type=float, default=0.0,
                         help="also run realtime mode this long, e.g. 180 (default 0: skip)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
-    with tempfile.TemporaryDirectory() as tmp:
-        policy = args.policy or _tiny_policy(Path(tmp) / "policy")
-        stack = stack_run(args.scenario, args.episodes, args.seed, policy, args.timeout)
-        inproc = inprocess_run(args.scenario, stack["steps"], args.seed, policy)
-        realtime = stack_run(args.scenario, 0, args.seed, policy, args.timeout,
-                             realtime_s=args.realtime_seconds) if args.realtime_seconds else None
+    policy = args.policy
+    stack = stack_run(args.scenario, args.episodes, args.seed, policy, args.timeout)
+    inproc = inprocess_run(args.scenario, stack["steps"], args.seed, policy)
+    realtime = stack_run(args.scenario, 0, args.seed, policy, args.timeout,
+                         realtime_s=args.realtime_seconds) if args.realtime_seconds else None
     overhead = 1e3 / stack["steps_per_s"] - 1e3 / inproc["steps_per_s"]
-    print(json.dumps({"scenario": args.scenario, "episodes": args.episodes,
+    print(json.dumps({"scenario": args.scenario, "episodes": args.episodes, "policy": str(policy),
                       "cpu": platform.processor() or platform.machine(),
                       "cpus": os.cpu_count(), "stack_lockstep": stack,
                       "in_process": inproc, "ros_overhead_ms_per_step": round(overhead, 3),
