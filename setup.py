@@ -1,4 +1,4 @@
-"""ament_python package of the ARL stack: one package, ``arl_planner``, two Python modules."""
+"""ament_python package of the ARL stack: one package, ``arl_planner``, two Python packages."""
 
 from pathlib import Path
 
@@ -6,6 +6,7 @@ from setuptools import setup
 
 PACKAGE = "arl_planner"
 HERE = Path(__file__).parent
+LAYERS = ("contract", "rl", "ros", "bag", "apps")  # arl_planner's subpackages
 
 
 def _tree(folder: str) -> list[tuple[str, list[str]]]:
@@ -21,7 +22,7 @@ def _tree(folder: str) -> list[tuple[str, list[str]]]:
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE, "arl_sim_bridge"],
+    packages=[PACKAGE, *(f"{PACKAGE}.{layer}" for layer in LAYERS), "arl_sim_bridge"],
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -37,11 +38,11 @@ setup(
     license="MIT",
     entry_points={
         "console_scripts": [
-            "arl = arl_planner.cli:main",
+            "arl = arl_planner.apps.cli:main",
             "sim_bridge_node = arl_sim_bridge.bridge_node:main",
-            "planner_node = arl_planner.planner_node:main",
-            "adapter_node = arl_planner.adapter_node:main",
-            "recorder_node = arl_planner.recorder_node:main",
+            "planner_node = arl_planner.ros.planner_node:main",
+            "adapter_node = arl_planner.ros.adapter_node:main",
+            "recorder_node = arl_planner.bag.recorder_node:main",
         ],
     },
 )

@@ -21,11 +21,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
-from arl_planner import ros_io
-from arl_planner.config import ConfigError
-from arl_planner.frame import Frame
-from arl_planner.node_main import run_node
-from arl_planner.topics import FRAME_TOPICS, default_topics
+from arl_planner.contract.config import ConfigError
+from arl_planner.contract.frame import Frame
+from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.ros import ros_io
+from arl_planner.ros.node_main import run_node
+from arl_sim_bridge import markers
 from arl_sim_bridge.scenario import load_scenario
 from arl_sim_bridge.stepper import SAFE_COMMAND, Stepper, sanitize_command
 
@@ -124,10 +125,10 @@ class SimBridge(Node):
         self.pubs["pose"].publish(ros_io.pose_stamped(frame))
         world = self.sim.env.world
         if road:
-            self.pubs["road_markers"].publish(ros_io.road_markers(world, stamp))
+            self.pubs["road_markers"].publish(markers.road_markers(world, stamp))
         every = self.get_parameter("markers_every").value
         if road or (every and world.steps % every == 0):
-            self.pubs["markers"].publish(ros_io.traffic_markers(world, stamp))
+            self.pubs["markers"].publish(markers.traffic_markers(world, stamp))
 
     def _status(self, message: str, values: dict, *, warn: bool = True) -> None:
         level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK

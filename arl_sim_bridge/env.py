@@ -1,8 +1,8 @@
 """Gymnasium env over :class:`World`: the fast, DDS-free path for training and evaluation.
 
-Observations are built from the same :class:`~arl_planner.frame.Frame` the bridge node publishes,
-by the same :func:`~arl_planner.observation.build_observation`, so a policy trained here sees
-identical inputs on ROS. Registered as ``ArlDriving-v0``.
+Observations are built from the same :class:`~arl_planner.contract.frame.Frame` the bridge node
+publishes, by the same :func:`~arl_planner.contract.observation.build_observation`, so a policy
+trained here sees identical inputs on ROS. Registered as ``ArlDriving-v0``.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from arl_planner.frame import Frame
-from arl_planner.observation import ObservationLayout, build_observation, default_layout
+from arl_planner.contract.frame import Frame
+from arl_planner.contract.observation import ObservationLayout, build_observation, default_layout
 from arl_sim_bridge.scenario import ScenarioConfig, load_scenario
 from arl_sim_bridge.world import StepResult, World
 

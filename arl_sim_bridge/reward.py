@@ -8,10 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from arl_planner.contract.outcomes import OUTCOMES
 from arl_sim_bridge.scenario import RewardConfig
-
-OUTCOMES = ("success", "crash_vehicle", "crash_object", "out_of_road", "timeout")
-FAILURES = ("crash_vehicle", "crash_object", "out_of_road")
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from arl_planner.config import (
+from arl_planner.contract.config import (
     ConfigError,
     config_dir,
     field,

@@ -11,11 +11,11 @@ from typing import Any
 
 import numpy as np
 
-from arl_planner.frame import Frame
+from arl_planner.contract import outcomes
+from arl_planner.contract.frame import Frame
 from arl_sim_bridge.env import ArlDrivingEnv
-from arl_sim_bridge.reward import FAILURES
 
-SAFE_COMMAND = np.array([0.0, -1.0])
+SAFE_COMMAND = np.array(outcomes.SAFE_COMMAND)
 """Straight wheels, full brake: what replaces a missing, stale or unusable command."""
 
 
@@ -99,7 +99,7 @@ class Stepper:
                        "steps": info["step"], "route_completion": info["route_completion"],
                        "scenario": self.scenario_name, "seed": self.seed,
                        "map_seed": info["map_seed"], "episode": self.episodes}
-            if info["outcome"] in FAILURES:
+            if info["outcome"] in outcomes.FAILURE_OUTCOMES:
                 odom = self.frame.odom
                 crash = {"event": info["outcome"], "x": odom.x, "y": odom.y,
                          "speed": odom.speed, "step": info["step"], "episode": self.episodes}

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from highway_env.vehicle.kinematics import Vehicle
 
-from arl_planner.frame import Frame, Odometry, Scan
+from arl_planner.contract.frame import Frame, Odometry, Scan
 from arl_sim_bridge.block_map import BlockMap, generate_map
 from arl_sim_bridge.geometry import box_corners, boxes_overlap, ray_box_ranges
 from arl_sim_bridge.junction_traffic import JunctionTraffic

@@ -7,7 +7,7 @@
 2. ``arl bag eval`` throughput on that bag and on a large bag: messages/s and MB/s, against
    reading and deserialising every message with ``rosbags`` (the peer).
 3. The time to evaluate a bag of ``--episodes`` episodes (default 1000): 20 episodes driven
-   offline (``arl_planner.offline_recording``: the messages a run publishes), replicated.
+   offline (``arl_planner.apps.offline_recording``: the messages a run publishes), replicated.
 
     python bench/bag.py [--scenario s1] [--stack-episodes 3] [--episodes 1000]
 """
@@ -24,12 +24,12 @@ from pathlib import Path
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from arl_planner import ros_io
-from arl_planner.bag import BagWriter, decode, iter_messages, open_bag
-from arl_planner.bag_eval import evaluate_bag
-from arl_planner.offline_recording import record_offline
-from arl_planner.stack import StackOptions, run_stack
-from arl_planner.topics import FRAME_TOPICS, default_topics
+from arl_planner.apps.offline_recording import record_offline
+from arl_planner.apps.stack import StackOptions, run_stack
+from arl_planner.bag.bag import BagWriter, decode, iter_messages, open_bag
+from arl_planner.bag.bag_eval import evaluate_bag
+from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.ros import ros_io
 
 
 def _stack(scenario: str, episodes: int, bag_dir: Path, record: bool) -> tuple[dict, float]:

@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from arl_planner.experiment import train_model
-from arl_planner.models import load_model
+from arl_planner.apps.experiment import train_model
+from arl_planner.apps.models import load_model
 
 PRECISIONS = ("fp32", "bf16")
 

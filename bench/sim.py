@@ -20,7 +20,7 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 import gymnasium as gym
 import numpy as np
 
-from arl_planner.baseline import PurePursuitDriver
+from arl_planner.rl.baseline import PurePursuitDriver
 from arl_sim_bridge.env import ArlDrivingEnv
 
 

@@ -31,12 +31,18 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-from arl_planner import ros_io
-from arl_planner.observation import default_layout
-from arl_planner.policy import DEFAULT_POLICY
-from arl_planner.stack import Processes, StackOptions, isolated_domain_id, node_commands, ros_env
-from arl_planner.td3 import load_actor_only
-from arl_planner.topics import default_topics
+from arl_planner.apps.stack import (
+    Processes,
+    StackOptions,
+    isolated_domain_id,
+    node_commands,
+    ros_env,
+)
+from arl_planner.contract.observation import default_layout
+from arl_planner.contract.topics import default_topics
+from arl_planner.rl.policy import DEFAULT_POLICY
+from arl_planner.rl.td3 import load_actor_only
+from arl_planner.ros import ros_io
 from arl_sim_bridge.env import ArlDrivingEnv
 
 REALTIME_PERIOD_S = 0.1  # the bridge's default rate, 10 Hz

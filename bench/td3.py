@@ -33,8 +33,8 @@ from stable_baselines3.common.logger import configure
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from arl_planner.replay_buffer import ReplayBuffer
-from arl_planner.td3 import TD3, TD3Config
+from arl_planner.rl.replay_buffer import ReplayBuffer
+from arl_planner.rl.td3 import TD3, TD3Config
 
 OBS_DIM = 59
 ACTION_DIM = 2
@@ -143,7 +143,7 @@ def _training_loop_s1(steps: int) -> dict[str, float]:
     """Env steps/s of the paper's loop on S1 (one update per env step, after each episode),
     with the default policy's settings (batch 256, bf16) and the authors' (batch 500) in fp32 and
     bf16 (the default precision)."""
-    from arl_planner.training import run_training
+    from arl_planner.rl.training import run_training
     from arl_sim_bridge.env import ArlDrivingEnv
 
     out = {}

@@ -1,6 +1,6 @@
 # Every topic and service of the ARL stack: name, type and QoS. The one source of truth: the
 # nodes, `arl stack`, the tests and the bench read names and QoS from here
-# (arl_planner/topics.py). Types are "<package>/msg/<Name>" / "<package>/srv/<Name>".
+# (arl_planner/contract/topics.py). Types are "<package>/msg/<Name>" / "<package>/srv/<Name>".
 # QoS: reliability reliable|best_effort, durability volatile|transient_local,
 # history keep_last|keep_all, depth >= 1 (used with keep_last).
 topics:

@@ -1,5 +1,5 @@
 # Defaults of every model field (msg_configs/models/*.yaml override any subset). The TD3
-# hyper-parameters' defaults are those of arl_planner.td3.TD3Config (the authors' values);
+# hyper-parameters' defaults are those of arl_planner.rl.td3.TD3Config (the authors' values);
 # `td3:` below overrides them.
 name: default
 description: TD3 trained the authors' way

@@ -1,5 +1,5 @@
-# Parameters of the arl_adapter node (arl_planner/adapter_node.py); adaptive.* are the
-# AdaptiveModule's rule settings (arl_planner/adaptive.py documents each).
+# Parameters of the arl_adapter node (arl_planner/ros/adapter_node.py); adaptive.* are the
+# AdaptiveModule's rule settings (arl_planner/rl/adaptive.py documents each).
 arl_adapter:
   ros__parameters:
     use_sim_time: true

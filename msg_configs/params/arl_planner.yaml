@@ -1,4 +1,4 @@
-# Parameters of the arl_planner node (arl_planner/planner_node.py).
+# Parameters of the arl_planner node (arl_planner/ros/planner_node.py).
 arl_planner:
   ros__parameters:
     use_sim_time: true

@@ -1,4 +1,4 @@
-# Parameters of the arl_recorder node (arl_planner/recorder_node.py).
+# Parameters of the arl_recorder node (arl_planner/bag/recorder_node.py).
 arl_recorder:
   ros__parameters:
     bag_dir: bags   # bags go to <bag_dir>/<run>/

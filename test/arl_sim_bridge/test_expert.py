@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from arl_planner.cli import main
-from arl_planner.evaluation import make_driver
+from arl_planner.apps.cli import main
+from arl_planner.apps.evaluation import make_driver
 from arl_sim_bridge.env import EVAL_SEED_START
 from arl_sim_bridge.expert import ExpertDriver, Idm
 from arl_sim_bridge.geometry import boxes_overlap

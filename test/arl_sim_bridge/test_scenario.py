@@ -2,7 +2,7 @@
 
 import pytest
 
-from arl_planner.config import ConfigError
+from arl_planner.contract.config import ConfigError
 from arl_sim_bridge.scenario import load_scenario
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from arl_planner.baseline import PurePursuitDriver
+from arl_planner.rl.baseline import PurePursuitDriver
 from arl_sim_bridge.scenario import load_scenario
 from arl_sim_bridge.traffic import Obstacles
 from arl_sim_bridge.world import World, to_rep103

@@ -16,8 +16,8 @@ from typing import Any
 import pytest
 import torch
 
-from arl_planner.observation import default_layout
-from arl_planner.td3 import TD3, TD3Config
+from arl_planner.contract.observation import default_layout
+from arl_planner.rl.td3 import TD3, TD3Config
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -46,8 +46,8 @@ class Probe:
     def collect(self, key: str, msg_type: type) -> list:
         """Subscribe to topic ``key`` of topics.yaml (with a deep history: a burst is not
         dropped); received messages append to the list."""
-        from arl_planner.ros_io import BURST_DEPTH, qos_profile
-        from arl_planner.topics import default_topics
+        from arl_planner.contract.topics import default_topics
+        from arl_planner.ros.ros_io import BURST_DEPTH, qos_profile
 
         spec = default_topics().topics[key]
         received: list = []
@@ -57,8 +57,8 @@ class Probe:
 
     def publisher(self, key: str, msg_type: type) -> Any:
         """A publisher on topic ``key`` with its topics.yaml QoS."""
-        from arl_planner.ros_io import qos_profile
-        from arl_planner.topics import default_topics
+        from arl_planner.contract.topics import default_topics
+        from arl_planner.ros.ros_io import qos_profile
 
         spec = default_topics().topics[key]
         return self.node.create_publisher(msg_type, spec.name, qos_profile(spec.qos))

@@ -14,16 +14,16 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 
-from arl_planner import ros_io
-from arl_planner.bag import decode, iter_messages, open_bag
-from arl_planner.bag_eval import evaluate_bag
-from arl_planner.offline_recording import record_offline
-from arl_planner.stack import StackOptions, run_stack
-from arl_planner.topics import FRAME_TOPICS, default_topics
+from arl_planner.apps.offline_recording import record_offline
+from arl_planner.apps.stack import StackOptions, run_stack
+from arl_planner.bag.bag import decode, iter_messages, open_bag
+from arl_planner.bag.bag_eval import evaluate_bag
+from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.ros import ros_io
 
 pytestmark = pytest.mark.ros
 
-RECORDER = "arl_planner.recorder_node"
+RECORDER = "arl_planner.bag.recorder_node"
 TOPICS = default_topics()
 
 
@@ -114,8 +114,8 @@ def test_bag_play_republishes_the_recording(probe, tmp_path: Path) -> None:
     records = record_offline(tmp_path / "run", 1, scenario="straight", seed=2)
     steps = probe.collect("episode_step", DiagnosticArray)
     odom = probe.collect("odom", Odometry)
-    play = subprocess.Popen([sys.executable, "-m", "arl_planner.cli", "bag", "play",
-                             str(tmp_path / "run"), "--rate", "50", "--delay", "2", "--topics",
+    play = subprocess.Popen([sys.executable, "-m", "arl_planner.apps.cli", "bag", "play",
+                             str(tmp_path / "run"), "--rate", "50", "--delay", "5", "--topics",
                              TOPICS.episode_step.name, TOPICS.odom.name],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=os.environ.copy())

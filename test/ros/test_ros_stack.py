@@ -18,15 +18,15 @@ from sensor_msgs.msg import Joy, LaserScan
 from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from arl_planner import ros_io
-from arl_planner.observation import build_observation
-from arl_planner.topics import FRAME_TOPICS
+from arl_planner.contract.observation import build_observation
+from arl_planner.contract.topics import FRAME_TOPICS
+from arl_planner.ros import ros_io
 from arl_sim_bridge.env import ArlDrivingEnv
 
 pytestmark = pytest.mark.ros
 
-BRIDGE, PLANNER, ADAPTER = ("arl_sim_bridge.bridge_node", "arl_planner.planner_node",
-                            "arl_planner.adapter_node")
+BRIDGE, PLANNER, ADAPTER = ("arl_sim_bridge.bridge_node", "arl_planner.ros.planner_node",
+                            "arl_planner.ros.adapter_node")
 
 
 def _values(msgs: list) -> list[dict[str, str]]:
@@ -103,7 +103,7 @@ def test_planner_observation_over_dds_equals_the_env_observation(probe, children
 
 
 def _retrain_cli(domain: int) -> str:
-    result = subprocess.run([sys.executable, "-m", "arl_planner.cli", "retrain", "--domain-id",
+    result = subprocess.run([sys.executable, "-m", "arl_planner.apps.cli", "retrain", "--domain-id",
                              str(domain), "--timeout", "20"], capture_output=True, text=True,
                             timeout=60)
     return result.stdout
@@ -146,9 +146,10 @@ def test_retrain_from_another_process_bumps_the_policy_version(probe, children, 
 
 def test_arl_stack_runs_episodes_and_stops_cleanly(checkpoint, ros_domain, tmp_path) -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "arl_planner.cli", "stack", "--scenario", "straight", "--policy",
-         str(checkpoint), "--episodes", "2", "--domain-id", str(ros_domain), "--log-dir",
-         str(tmp_path), "--bag-dir", str(tmp_path)], capture_output=True, text=True, timeout=90)
+        [sys.executable, "-m", "arl_planner.apps.cli", "stack", "--scenario", "straight",
+         "--policy", str(checkpoint), "--episodes", "2", "--domain-id", str(ros_domain),
+         "--log-dir", str(tmp_path), "--bag-dir", str(tmp_path)],
+        capture_output=True, text=True, timeout=90)
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["episodes"] == 2 and sum(summary["outcomes"].values()) == 2
@@ -339,7 +340,7 @@ def test_bridge_refuses_a_bad_parameter_at_start(children) -> None:
 
 
 def test_planner_refuses_a_policy_of_another_layout(probe, children, tmp_path) -> None:
-    from arl_planner.td3 import TD3, TD3Config
+    from arl_planner.rl.td3 import TD3, TD3Config
 
     bad = TD3(59, 2, 1.0, TD3Config(hidden=(4,), batch_size=8)).save(tmp_path / "bad", metadata={
         "observation_layout_hash": "not-this-layout", "train_avg_reward": 0.0,

@@ -1,0 +1,1 @@
+"""The applications: the arl command line, arl stack, training, evaluation, reproduction."""

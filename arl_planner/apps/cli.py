@@ -1,0 +1,294 @@
+"""The ``arl`` command line: one entry point for the stack's jobs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+POLICY_HELP = ("checkpoint directory, 'default' (the shipped policy), 'baseline' (pure pursuit "
+               "on the frames) or 'expert' (the privileged rule-based driver)")
+
+
+def _demo(args: argparse.Namespace) -> int:
+    """Drive one episode, render it to a GIF and print its outcome."""
+    import imageio.v2 as imageio
+
+    from arl_planner.apps.evaluation import make_driver
+    from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
+
+    driver = make_driver(args.policy)
+    env = ArlDrivingEnv(args.scenario, render_mode="rgb_array", overrides=driver.overrides,
+                        map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + 200))
+    obs, info = env.reset(seed=args.seed)
+    frames = [env.render()]
+    start = time.perf_counter()
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(driver.act(env, obs))
+        done = terminated or truncated
+        frames.append(env.render())
+        if len(frames) % 50 == 0:
+            print(f"  step {info['step']:4d}  speed {info['speed'] * 3.6:5.1f} km/h  "
+                  f"route {100 * info['route_completion']:5.1f} %", flush=True)
+    args.gif.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(args.gif, frames[::2], duration=0.2, loop=0)
+    summary = {"scenario": args.scenario, "map_seed": info["map_seed"],
+               "driver": driver.name, "outcome": info["outcome"],
+               "steps": info["step"], "reward": round(info["episode_reward"], 2),
+               "route_completion": round(info["route_completion"], 3),
+               "wall_s": round(time.perf_counter() - start, 1), "gif": str(args.gif)}
+    print(json.dumps(summary))
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    """Train a model variant offline."""
+    from arl_planner.apps.experiment import train_model
+    from arl_planner.apps.models import load_model
+
+    overrides: dict = {}
+    for key in ("steps", "scenario", "seed"):
+        if getattr(args, key) is not None:
+            overrides[key] = getattr(args, key)
+    if "," in overrides.get("scenario", ""):
+        overrides["scenario"] = overrides["scenario"].split(",")
+    if args.batch_size is not None:
+        overrides["td3"] = {"batch_size": args.batch_size}
+    if args.from_bag:
+        from arl_planner.bag.bag_eval import train_from_bags
+        from arl_planner.rl.policy import resolve_policy
+
+        init = resolve_policy(str(args.resume) if args.resume else "default")
+        out = args.out or Path("runs") / "from_bag"
+        print(f"offline TD3 on {len(args.from_bag)} bag(s) from {init}: {args.updates} updates "
+              f"-> {out}", file=sys.stderr)
+        print(json.dumps(train_from_bags(args.from_bag, init, out, updates=args.updates,
+                                         seed=args.seed or 0)))
+        return 0
+    model = load_model(args.model, overrides)
+    out = args.out or Path("runs") / model.name
+    print(f"training {model.name} ({model.description}) on {model.scenario} for "
+          f"{model.steps} steps -> {out}", file=sys.stderr)
+    summary = train_model(model, out, resume=args.resume, threads=args.threads,
+                          command=["arl", *sys.argv[1:]],
+                          checkpoint_every_s=args.checkpoint_every)
+    print(json.dumps(summary))
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    """Train, evaluate and tabulate the paper's four models."""
+    from arl_planner.apps.reproduce import reproduce
+
+    table = reproduce(args.runs, budget=args.budget, seeds=args.seeds, models=args.models,
+                      episodes=args.episodes, threads=args.threads, train_only=args.train_only)
+    if table:
+        print(json.dumps({name: {s: round(r["success"], 3) for s, r in row.items()}
+                          for name, row in table["rows"].items()}))
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    """Evaluate a policy on scenarios over held-out maps."""
+    from arl_planner.apps.evaluation import evaluate, format_table, plot_report
+
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    report = evaluate(args.policy, args.scenarios, args.episodes, adaptive=args.adaptive,
+                      seed=args.seed, progress=not args.quiet)
+    print(format_table(report))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2))
+    if args.plot:
+        plot_report(report, args.plot)
+    print(json.dumps({name: {"success": s["outcomes"]["success"]["rate"],
+                             "reward_mean": round(s["reward_mean"], 2)}
+                      for name, s in report["scenarios"].items()}))
+    return 0
+
+
+def _stack(args: argparse.Namespace) -> int:
+    """Run the bridge, planner and adapter nodes together and summarise the episodes."""
+    from arl_planner.apps.stack import StackOptions, isolated_domain_id, run_stack
+
+    domain = isolated_domain_id() if args.domain_id is None else args.domain_id
+    options = StackOptions(scenario=args.scenario, policy=args.policy, episodes=args.episodes,
+                           seed=args.seed, mode=args.mode, domain_id=domain,
+                           with_adapter=not args.no_adapter, record=not args.no_record,
+                           bag_dir=args.bag_dir, **({"run": args.run} if args.run else {}))
+    print(f"arl stack: {args.scenario}, {args.episodes} episode(s), {args.mode}, policy "
+          f"{args.policy}, ROS_DOMAIN_ID={domain} (arl retrain --domain-id {domain}), "
+          f"recording to {options.bag or 'nothing (--no-record)'}", file=sys.stderr, flush=True)
+    if args.log_dir:
+        args.log_dir.mkdir(parents=True, exist_ok=True)
+    summary = run_stack(options, log_dir=args.log_dir)
+    print(json.dumps(summary))
+    return 0 if summary["episodes"] == args.episodes or summary["interrupted_by"] else 1
+
+
+def _bag_eval(args: argparse.Namespace) -> int:
+    """Evaluate a recorded run offline (and a candidate policy open-loop on it)."""
+    from arl_planner.bag.bag_eval import evaluate_bag, format_bag_report, plot_bag
+    from arl_planner.rl.policy import resolve_policy
+
+    policy = resolve_policy(args.policy) if args.policy else None
+    report, recording = evaluate_bag(args.bag, policy=policy)
+    if not args.no_plots:
+        out = args.plots or Path("out") / "bag_eval" / args.bag.resolve().name
+        report["plots"] = [str(p) for p in plot_bag(report, recording, out)]
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(format_bag_report(report))
+        for path in report.get("plots", []):
+            print(f"  plot: {path}")
+    return 0
+
+
+def _bag_play(args: argparse.Namespace) -> int:
+    """Republish a bag at its recorded timing."""
+    import signal
+
+    from arl_planner.bag.bag_play import play_bag
+
+    stop: list[int] = []
+    signal.signal(signal.SIGINT, lambda num, _frame: stop.append(num))
+    summary = play_bag(args.bag, rate=args.rate, topics=args.topics, domain_id=args.domain_id,
+                       delay=args.delay, should_stop=lambda: bool(stop),
+                       echo=lambda text: print(text, file=sys.stderr))
+    print(json.dumps(summary))
+    return 0
+
+
+def _retrain(args: argparse.Namespace) -> int:
+    """Call the planner's ~/retrain service and print its response."""
+    from arl_planner.apps.stack import call_retrain
+
+    success, message = call_retrain(args.domain_id, timeout=args.timeout)
+    print(json.dumps({"success": success, "message": message}))
+    return 0 if success else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every ``arl`` subcommand."""
+    parser = argparse.ArgumentParser(prog="arl", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="drive one episode and render it to a GIF")
+    demo.add_argument("--scenario", default="s1", help="scenario name or YAML path")
+    demo.add_argument("--seed", type=int, default=0, help="episode seed")
+    demo.add_argument("--gif", type=Path, default=Path("out/demo.gif"), help="output GIF")
+    demo.add_argument("--policy", default="default", help=POLICY_HELP)
+    demo.set_defaults(func=_demo)
+
+    train = sub.add_parser("train", help="train a model variant (msg_configs/models)")
+    train.add_argument("--model", default="m1", help="m1..m4 or a model YAML path")
+    train.add_argument("--steps", type=int, help="environment steps (overrides the model's)")
+    train.add_argument("--scenario", help="scenario to train on, or several comma-separated "
+                       "(one drawn per episode); overrides the model's")
+    train.add_argument("--seed", type=int, help="seed (overrides the model's)")
+    train.add_argument("--batch-size", type=int, help="TD3 batch size (overrides the model's)")
+    train.add_argument("--out", type=Path, help="run directory (default runs/<model>)")
+    train.add_argument("--resume", type=Path, help="checkpoint to start a new run from (fine-"
+                       "tuning); a stopped run continues by itself when trained into its "
+                       "--out again")
+    train.add_argument("--checkpoint-every", type=float, default=300.0, metavar="SECONDS",
+                       help="wall seconds between the run's resume states (default 300)")
+    train.add_argument("--threads", type=int, help="torch threads")
+    train.add_argument("--from-bag", type=Path, nargs="+", metavar="BAG",
+                       help="offline: TD3 updates on the recorded transitions of these bags, "
+                            "starting from --resume (default: the shipped policy)")
+    train.add_argument("--updates", type=int, default=1000, help="with --from-bag: updates")
+    train.set_defaults(func=_train)
+
+    evaluate = sub.add_parser("eval", help="evaluate a policy on held-out maps")
+    evaluate.add_argument("--policy", default="default", help=POLICY_HELP)
+    evaluate.add_argument("--scenarios", nargs="+", default=["s1", "s2", "s3", "s4", "s5"])
+    evaluate.add_argument("--episodes", type=int, default=20, help="episodes per scenario")
+    mode = evaluate.add_mutually_exclusive_group()
+    mode.add_argument("--adaptive", action="store_true", default=None,
+                      help="keep training with the adaptive module while evaluating (TD3 "
+                           "checkpoints only; the default for models with training: adaptive)")
+    mode.add_argument("--static", dest="adaptive", action="store_false",
+                      help="evaluate the checkpoint as it is, even a model trained to adapt")
+    evaluate.add_argument("--seed", type=int, default=0, help="base reset seed")
+    evaluate.add_argument("--json", type=Path, help="write the full report as JSON")
+    evaluate.add_argument("--plot", type=Path, help="write a bar chart PNG")
+    evaluate.add_argument("--threads", type=int, help="torch threads")
+    evaluate.add_argument("--quiet", action="store_true", help="no per-episode lines")
+    evaluate.set_defaults(func=_eval)
+
+    repro = sub.add_parser("reproduce", help="train, evaluate and tabulate the paper's models "
+                           "(resumes where it stopped)")
+    repro.add_argument("--budget", choices=["quarter", "full"], default="quarter",
+                       help="quarter: 250k/500k steps (M1, M3 / M2, M4); full: the paper's "
+                            "1e6/2e6")
+    repro.add_argument("--seeds", type=int, default=2, help="training seeds per model")
+    repro.add_argument("--models", nargs="+", default=["m1", "m2", "m3", "m4"],
+                       choices=["m1", "m2", "m3", "m4"])
+    repro.add_argument("--episodes", type=int, default=200, help="held-out maps per scenario")
+    repro.add_argument("--runs", type=Path, default=Path("runs") / "reproduce",
+                       help="where runs, evaluations and results go (default runs/reproduce)")
+    repro.add_argument("--threads", type=int, help="torch threads")
+    repro.add_argument("--train-only", action="store_true", help="stop after training")
+    repro.set_defaults(func=_reproduce)
+
+    stack = sub.add_parser("stack", help="run the ROS 2 nodes together (no ros2 launch needed)")
+    stack.add_argument("--scenario", default="s1", help="scenario name or YAML path")
+    stack.add_argument("--policy", default="default", help="checkpoint directory or 'default'")
+    stack.add_argument("--episodes", type=int, default=3, help="episodes, then stop")
+    stack.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    stack.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    stack.add_argument("--domain-id", type=int,
+                       help="ROS_DOMAIN_ID (default: an isolated one from the process id)")
+    stack.add_argument("--no-adapter", action="store_true", help="do not start the adapter")
+    stack.add_argument("--log-dir", type=Path, help="write each node's output to <node>.log")
+    stack.add_argument("--no-record", action="store_true", help="do not record a bag")
+    stack.add_argument("--bag-dir", type=Path, default=Path("bags"), help="where bags go")
+    stack.add_argument("--run", help="bag name (default run-<UTC time>); never overwritten")
+    stack.set_defaults(func=_stack)
+
+    bag = sub.add_parser("bag", help="recorded runs: evaluate or replay a bag")
+    bag_sub = bag.add_subparsers(dest="bag_command", required=True)
+    bag_eval = bag_sub.add_parser("eval", help="metrics and plots of a recorded run")
+    bag_eval.add_argument("bag", type=Path, help="rosbag2 directory (bags/<run>) or .mcap file")
+    bag_eval.add_argument("--policy", help="candidate checkpoint to run open-loop on the frames")
+    bag_eval.add_argument("--json", action="store_true", help="print the full report as JSON")
+    bag_eval.add_argument("--plots", type=Path, help="plot directory (default out/bag_eval/<run>)")
+    bag_eval.add_argument("--no-plots", action="store_true", help="no PNGs")
+    bag_eval.set_defaults(func=_bag_eval)
+    bag_play = bag_sub.add_parser("play", help="republish a bag at its recorded timing")
+    bag_play.add_argument("bag", type=Path, help="rosbag2 directory (bags/<run>) or .mcap file")
+    bag_play.add_argument("--rate", type=float, default=1.0, help="speed factor")
+    bag_play.add_argument("--topics", nargs="+", help="only these topics")
+    bag_play.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the env's)")
+    bag_play.add_argument("--delay", type=float, default=1.0,
+                          help="seconds between creating the publishers and the first message")
+    bag_play.set_defaults(func=_bag_play)
+
+    retrain = sub.add_parser("retrain", help="call the planner's ~/retrain service")
+    retrain.add_argument("--domain-id", type=int, required=True, help="the stack's ROS_DOMAIN_ID")
+    retrain.add_argument("--timeout", type=float, default=10.0, help="seconds to wait")
+    retrain.set_defaults(func=_retrain)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``arl`` command line."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        return 130
+    except (ValueError, RuntimeError, OSError) as exc:  # bad input: say why, no traceback
+        print(f"arl {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

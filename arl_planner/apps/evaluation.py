@@ -1,0 +1,235 @@
+"""``arl eval``: evaluate a driver on scenarios over held-out map seeds, optionally adaptive.
+
+The driver is a TD3 checkpoint, the pure-pursuit baseline or the privileged expert
+(:func:`make_driver`, also the demo's). Episode ``i`` of every scenario runs on map seed
+``EVAL_SEED_START + i`` (never seen in training) with reset seed ``seed + i``, so two drivers
+meet the same maps and traffic. With ``adaptive`` (checkpoints only) the paper's adaptive module
+runs in-process: after each episode it may request a TD3 training session on the transitions
+collected so far, and the policy keeps changing while it is evaluated. Each scenario starts
+again from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from arl_planner.contract.observation import default_layout
+from arl_planner.contract.outcomes import OUTCOMES
+from arl_planner.rl.adaptive import AdaptiveModule
+from arl_planner.rl.baseline import PurePursuitDriver
+from arl_planner.rl.metrics import EpisodeRecord, summarise
+from arl_planner.rl.policy import resolve_policy
+from arl_planner.rl.replay_buffer import ReplayBuffer
+from arl_planner.rl.td3 import TD3, PolicyInfo, load_actor_only, read_policy_info
+from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
+from arl_sim_bridge.expert import ExpertDriver
+
+ADAPTIVE_BUFFER = 200_000
+RULE_DRIVERS = ("baseline", "expert")  # drivers by name; anything else names a checkpoint
+
+
+@dataclass(frozen=True)
+class Driver:
+    """What drives an episode: ``act(env, observation) -> [steering, throttle]``.
+
+    Attributes:
+        name: For humans.
+        act: The action for the env's current step.
+        info: A checkpoint's metadata; None for a rule-based driver.
+        agent: The TD3 agent, for adaptive evaluation (which trains it); else None.
+    """
+
+    name: str
+    act: Callable[[ArlDrivingEnv, np.ndarray], np.ndarray]
+    info: PolicyInfo | None = None
+    agent: TD3 | None = None
+
+    @property
+    def overrides(self) -> dict | None:
+        """Scenario overrides the policy was trained with (its reward), if any."""
+        return self.info.metadata.get("scenario_overrides") if self.info else None
+
+
+def make_driver(policy: str | Path, *, adaptive: bool = False) -> Driver:
+    """The driver for ``policy``: ``"baseline"`` (pure pursuit on the env's frames),
+    ``"expert"`` (the privileged expert on the env's world), or a TD3 checkpoint (a directory,
+    or ``"default"`` for the shipped one) acting on the observation.
+
+    Args:
+        policy: As ``arl eval --policy`` takes it; a ``Path`` is always a checkpoint.
+        adaptive: Load the full agent, to be trained while it drives (checkpoints only).
+
+    Raises:
+        ValueError: If ``adaptive`` is asked of a rule-based driver.
+        FileNotFoundError: If a checkpoint directory does not exist.
+    """
+    name = policy if isinstance(policy, str) and policy in RULE_DRIVERS else None
+    if name is not None and adaptive:
+        raise ValueError(f"adaptive evaluation trains a TD3 checkpoint; policy {name!r} is a "
+                         "rule-based driver, expected a checkpoint directory or 'default'")
+    if name == "baseline":
+        baseline = PurePursuitDriver()
+        return Driver("pure-pursuit baseline", lambda env, _obs: baseline.act(env.last_frame()))
+    if name == "expert":
+        expert = ExpertDriver()
+        return Driver("privileged expert", lambda env, _obs: expert.act(env.world))
+    path = resolve_policy(policy)
+    layout_hash = default_layout().layout_hash
+    if adaptive:
+        agent, info = TD3.load(path, expected_layout_hash=layout_hash)
+        act, kind = agent.select_action, "TD3 agent"
+    else:
+        agent = None
+        actor, info = load_actor_only(path, expected_layout_hash=layout_hash)
+        act, kind = actor.act, "TD3 policy"
+    return Driver(f"{kind} {path}", lambda _env, obs: act(obs), info, agent)
+
+
+def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
+                  progress: bool) -> dict[str, Any]:
+    adaptive = driver.agent is not None
+    if adaptive:
+        torch.manual_seed(seed)  # the updates' target-policy noise: adaptive runs repeat exactly
+        agent = driver.agent
+        module = AdaptiveModule(driver.info.train_avg_reward)
+        buffer = ReplayBuffer(default_layout().size, 2, ADAPTIVE_BUFFER, seed=seed)
+    # Evaluate with the reward the policy was trained with (it matters for the adaptive rules).
+    env = ArlDrivingEnv(scenario, overrides=driver.overrides,
+                        map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + episodes))
+    records: list[EpisodeRecord] = []
+    sessions: list[dict[str, Any]] = []
+    for i in range(episodes):
+        obs, info_step = env.reset(seed=seed + i, options={"map_seed": EVAL_SEED_START + i})
+        steering, speed, done = [], [], False
+        while not done:
+            action = np.clip(driver.act(env, obs), -1.0, 1.0)
+            next_obs, reward, terminated, truncated, info_step = env.step(action)
+            if adaptive:
+                buffer.add(obs, action, next_obs, float(reward), terminated)
+            steering.append(float(action[0]))
+            speed.append(info_step["speed"])
+            obs, done = next_obs, terminated or truncated
+        record = EpisodeRecord(info_step["outcome"], info_step["episode_reward"],
+                               info_step["route_completion"], np.array(steering),
+                               np.array(speed), map_seed=info_step["map_seed"])
+        records.append(record)
+        if adaptive:
+            for request in module.observe_episode(record.reward, record.outcome, record.steps):
+                trained = len(buffer) >= agent.config.batch_size
+                if trained:
+                    agent.train(buffer, request.updates)
+                sessions.append({"episode": i, "rule": request.rule, "updates": request.updates,
+                                 "trained": trained, "reason": request.reason})
+        if progress:
+            print(f"  {scenario} episode {i + 1}/{episodes}: {record.outcome:13s} "
+                  f"reward {record.reward:8.1f}  route {100 * record.route_completion:5.1f} %  "
+                  f"{record.steps} steps", file=sys.stderr, flush=True)
+    summary = summarise(records, dt=env.world.dt)
+    # Per episode, for comparisons paired on the maps (McNemar's test, bootstraps over maps).
+    summary["records"] = [{"map_seed": r.map_seed, "outcome": r.outcome,
+                           "reward": round(r.reward, 3), "steps": r.steps,
+                           "route_completion": round(r.route_completion, 4)} for r in records]
+    if adaptive:
+        summary["adaptive"] = {"sessions": len(sessions),
+                               "updates": sum(s["updates"] for s in sessions if s["trained"]),
+                               "final_average": module.average, "log": sessions}
+    return summary
+
+
+def trains_adaptively(policy: str | Path) -> bool:
+    """Whether ``policy`` is a checkpoint of a model trained to run adaptively (its model's
+    ``training: adaptive``, as the paper's M3 and M4): what ``arl eval`` and the stack run it as
+    unless told ``--static``."""
+    if isinstance(policy, str) and policy in RULE_DRIVERS:
+        return False
+    info = read_policy_info(resolve_policy(policy), expected_layout_hash=None)
+    return info.metadata.get("training") == "adaptive"
+
+
+def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
+             adaptive: bool | None = None, seed: int = 0,
+             progress: bool = True) -> dict[str, Any]:
+    """Evaluate ``policy`` (see :func:`make_driver`) on each scenario for ``episodes`` held-out
+    maps, with the adaptive module when ``adaptive`` (default: :func:`trains_adaptively`).
+
+    Returns:
+        ``{"policy", "driver", "adaptive", "episodes", "seed", "scenarios": {name: summary}}``
+        where each summary is :func:`arl_planner.rl.metrics.summarise`'s dict (outcome counts and
+        rates with 95 % Wilson intervals, mean episode length in steps, ...), plus adaptive
+        statistics.
+
+    Raises:
+        ValueError: If ``episodes`` is not positive, or ``adaptive`` is asked of a rule-based
+            driver.
+    """
+    if episodes <= 0:
+        raise ValueError(f"episodes is {episodes}, expected a positive number")
+    if adaptive is None:
+        adaptive = trains_adaptively(policy)
+    driver = make_driver(policy, adaptive=adaptive)  # refuses a bad policy before any episode
+    name, results = driver.name, {}
+    for i, scenario in enumerate(scenarios):
+        if i:  # each scenario starts again from the checkpoint
+            driver = make_driver(policy, adaptive=adaptive)
+        results[scenario] = _run_scenario(driver, scenario, episodes, seed=seed,
+                                          progress=progress)
+    return {"policy": str(policy), "driver": name, "adaptive": adaptive, "episodes": episodes,
+            "seed": seed, "scenarios": results}
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """A plain-text table of a report: rates with 95 % intervals, reward, smoothness, length."""
+    head = (f"{'scenario':10s} {'success':>17s} {'crash_veh':>17s} {'crash_obj':>17s} "
+            f"{'out_of_road':>17s} {'timeout':>17s} {'reward':>8s} {'|dsteer|':>8s} "
+            f"{'jerk':>7s} {'km/h':>6s} {'route':>6s} {'steps':>6s}")
+    lines = [head, "-" * len(head)]
+    for name, s in report["scenarios"].items():
+        cells = []
+        for outcome in OUTCOMES:
+            o = s["outcomes"][outcome]
+            cells.append(f"{100 * o['rate']:4.0f}% [{100 * o['ci95'][0]:3.0f},"
+                         f"{100 * o['ci95'][1]:3.0f}]")
+        lines.append(f"{name:10s} " + " ".join(f"{c:>17s}" for c in cells)
+                     + f" {s['reward_mean']:8.1f} {s['steering_delta_mean']:8.3f} "
+                     f"{s['steering_jerk_rms']:7.1f} {3.6 * s['speed_mean']:6.1f} "
+                     f"{100 * s['route_completion_mean']:5.1f}% {s['steps_mean']:6.0f}")
+    return "\n".join(lines)
+
+
+def plot_report(report: dict[str, Any], path: Path) -> Path:
+    """Bar chart of success, collision and out-of-road rates per scenario (the paper's style)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(report["scenarios"])
+    groups = {"success": ["success"], "collision": ["crash_vehicle", "crash_object"],
+              "out of road": ["out_of_road"], "timeout": ["timeout"]}
+    x = np.arange(len(names))
+    width = 0.8 / len(groups)
+    fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(names)), 4))
+    for j, (label, keys) in enumerate(groups.items()):
+        rates = [100 * sum(report["scenarios"][n]["outcomes"][k]["rate"] for k in keys)
+                 for n in names]
+        bars = ax.bar(x + (j - 1.5) * width, rates, width, label=label)
+        ax.bar_label(bars, fmt="%.0f", fontsize=7)
+    ax.set_xticks(x, [n.upper() for n in names])
+    ax.set_ylabel("% of episodes")
+    ax.set_ylim(0, 105)
+    mode = "adaptive" if report["adaptive"] else "static"
+    ax.set_title(f"{Path(report['policy']).name} ({mode}), {report['episodes']} held-out "
+                 "maps per scenario")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,97 @@
+"""Bags written without DDS: the bridge's own stepping (:class:`arl_sim_bridge.stepper.Stepper`)
+driven by a policy, with every message the bridge and the planner publish per step serialised
+into a bag as the recorder would write it. Fast (no processes, no discovery), for the bag tests
+and ``bench/bag.py``'s large bags; the ROS tests record real runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from rclpy.serialization import serialize_message
+
+from arl_planner.bag.bag import BagWriter
+from arl_planner.contract.observation import build_observation, default_layout
+from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.rl.metrics import EpisodeRecord
+from arl_planner.rl.policy import resolve_policy
+from arl_planner.rl.td3 import load_actor_only
+from arl_planner.ros import ros_io
+from arl_sim_bridge import markers
+from arl_sim_bridge.stepper import Stepper
+
+RECORDED = (*FRAME_TOPICS, "cmd", "episode_step", "episode_outcome", "road_markers")
+
+
+def record_offline(path: Path, episodes: int, *, scenario: str = "straight", seed: int = 0,
+                   policy: str = "default", flush_every: int = 20) -> list[EpisodeRecord]:
+    """Drive ``episodes`` episodes and write their messages to a new bag at ``path``.
+
+    Log times are 1 µs apart in publishing order; a chunk ends every ``flush_every`` steps, as
+    the recorder's ``flush_period`` does.
+
+    Returns:
+        The episode records, built from the stepper's values (not from the bag).
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one state at a time: more threads only contend
+    try:
+        return _record(path, episodes, scenario, seed, policy, flush_every)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _record(path: Path, episodes: int, scenario: str, seed: int, policy: str,
+            flush_every: int) -> list[EpisodeRecord]:
+    layout = default_layout()
+    actor, _ = load_actor_only(resolve_policy(policy), expected_layout_hash=layout.layout_hash)
+    topics = default_topics().topics
+    sim = Stepper(scenario, seed=seed)
+    bag = BagWriter(path)
+    for key in RECORDED:
+        bag.add_topic(topics[key].name, topics[key].type, [topics[key].qos])
+    clock = iter(range(1000, 2**62, 1000))
+
+    def write(key: str, msg: object) -> None:
+        raw = msg if isinstance(msg, bytes) else serialize_message(msg)
+        bag.write(topics[key].name, next(clock), raw)
+
+    def write_frame(frame: object) -> np.ndarray:
+        msgs = ros_io.frame_messages(frame)
+        for key in FRAME_TOPICS:
+            write(key, getattr(msgs, key))
+        return build_observation(ros_io.frame_from_messages(msgs), layout)
+
+    records: list[EpisodeRecord] = []
+    frame = sim.frame
+    write("road_markers", markers.road_markers(sim.env.world, frame.stamp_ns))
+    obs = write_frame(frame)
+    steering: list[float] = []
+    speed: list[float] = []
+    while sim.episodes < episodes:
+        action = np.clip(actor.act(obs), -1.0, 1.0)
+        write("cmd", ros_io.joy_message(action, frame.stamp_ns))
+        report = sim.step(action.astype(np.float64))
+        obs = write_frame(report.frame)
+        write("episode_step", ros_io.diagnostic_array("episode_step", report.step,
+                                                      report.frame.stamp_ns))
+        if report.step["step"] % flush_every == 0:
+            bag.flush()
+        steering.append(report.step["steering"])
+        speed.append(report.step["speed"])
+        frame = report.frame
+        if report.outcome:
+            o = report.outcome
+            write("episode_outcome", ros_io.diagnostic_array("episode_outcome", o,
+                                                             frame.stamp_ns))
+            records.append(EpisodeRecord(o["outcome"], o["reward"], o["route_completion"],
+                                         np.array(steering), np.array(speed),
+                                         map_seed=o["map_seed"]))
+            steering, speed = [], []
+            if sim.episodes < episodes:
+                frame = sim.reset()
+                write("road_markers", markers.road_markers(sim.env.world, frame.stamp_ns))
+                obs = write_frame(frame)
+    bag.close()
+    return records

@@ -1,0 +1,300 @@
+"""``arl reproduce``: the paper's table, end to end and resumable.
+
+Trains every (model, seed) run that is missing or unfinished (each run continues exactly from
+its ``resume/`` state, see :mod:`arl_planner.apps.experiment`), evaluates each run's final policy
+statically and adaptively on S1-S5 and the two reference drivers once, then writes the tables,
+paired tests and figures. Every step keeps its result in the runs directory and is skipped
+when it is already there, so the command resumes where it stopped::
+
+    <runs>/<budget>/<model>-seed<k>/          arl train's run directory
+    <runs>/<budget>/eval/<model>-seed<k>-<mode>.json
+    <runs>/<budget>/eval/<expert|baseline>.json
+    <runs>/<budget>/results/                  results.md, results.json, *.png
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from arl_planner.apps.evaluation import RULE_DRIVERS, evaluate
+from arl_planner.apps.experiment import train_model
+from arl_planner.apps.models import ModelConfig, load_model
+
+BUDGETS = {"quarter": 4, "full": 1}
+"""Budget name -> divisor of each model's steps (the paper's 1e6 and 2e6)."""
+MODELS = ("m1", "m2", "m3", "m4")
+SCENARIOS = ("s1", "s2", "s3", "s4", "s5")
+MODES = ("static", "adaptive")
+CHECKPOINT = "last"
+"""The checkpoint of a run that is evaluated: its final policy, as the paper's."""
+PAPER_SUCCESS = {  # the paper's reported success rates (%); None where it gives none
+    "m1": {"s1": 60, "s2": None, "s3": None, "s4": 80, "s5": 50},
+    "m2": {"s1": 70, "s2": None, "s3": None, "s4": None, "s5": None},
+    "m3": {"s1": 75, "s2": None, "s3": None, "s4": None, "s5": None},
+    "m4": {"s1": 90, "s2": None, "s3": 90, "s4": 95, "s5": 85},
+}
+PAPER_S1 = {"m1": (25, 15), "m2": (20, 10), "m3": (20, 5), "m4": (10, 0)}
+"""The paper's S1 collision and out-of-road rates (%)."""
+COMPARISONS = (("m1", "static", "m1", "adaptive"), ("m2", "static", "m2", "adaptive"),
+               ("m3", "static", "m3", "adaptive"), ("m4", "static", "m4", "adaptive"),
+               ("m1", "static", "m2", "static"), ("m3", "adaptive", "m4", "adaptive"),
+               ("m1", "static", "m3", "adaptive"))
+"""Paired comparisons (A, then B): adaptation, training length, and the lateral reward."""
+
+
+def run_model(model: str, seed: int, budget: str) -> ModelConfig:
+    """The model config of one run: the model's steps divided by the budget's, this seed."""
+    if budget not in BUDGETS:
+        raise ValueError(f"budget {budget!r} is unknown, expected one of {list(BUDGETS)}")
+    base = load_model(model)
+    return load_model(model, {"steps": base.steps // BUDGETS[budget], "seed": seed})
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+def _cached(path: Path, make: Callable[[], dict]) -> dict:
+    if path.is_file():
+        return json.loads(path.read_text())
+    report = make()
+    _write_json(path, report)
+    return report
+
+
+def mcnemar_p(a: Iterable[bool], b: Iterable[bool]) -> tuple[int, int, float]:
+    """Exact two-sided McNemar test of paired successes.
+
+    Returns:
+        (episodes only A succeeded in, episodes only B succeeded in, p-value).
+    """
+    pairs = list(zip(a, b, strict=True))
+    only_a = sum(x and not y for x, y in pairs)
+    only_b = sum(y and not x for x, y in pairs)
+    n = only_a + only_b
+    if n == 0:
+        return 0, 0, 1.0
+    tail = sum(math.comb(n, k) for k in range(min(only_a, only_b) + 1)) / 2 ** n
+    return only_a, only_b, min(1.0, 2 * tail)
+
+
+def _successes(reports: list[dict], scenario: str) -> list[bool]:
+    # Seed by seed, map by map: what the paired tests pair.
+    return [r["outcome"] == "success" for report in reports
+            for r in sorted(report["scenarios"][scenario]["records"],
+                            key=lambda r: r["map_seed"])]
+
+
+def _rate(report: dict, scenario: str, outcome: str) -> float:
+    return report["scenarios"][scenario]["outcomes"][outcome]["rate"]
+
+
+def _row(reports: list[dict], scenario: str) -> dict[str, Any]:
+    """Means over seeds of one model/mode on one scenario, with the seed means' spread."""
+    success = [_rate(r, scenario, "success") for r in reports]
+    summaries = [r["scenarios"][scenario] for r in reports]
+
+    def mean(key: str) -> float:
+        return float(np.mean([s[key] for s in summaries]))
+
+    return {
+        "seeds": len(reports), "success": float(np.mean(success)),
+        "success_seed_range": [min(success), max(success)],
+        "success_ci95": summaries[0]["outcomes"]["success"]["ci95"] if len(reports) == 1
+        else None,
+        "collision": float(np.mean([_rate(r, scenario, "crash_vehicle")
+                                    + _rate(r, scenario, "crash_object") for r in reports])),
+        "out_of_road": float(np.mean([_rate(r, scenario, "out_of_road") for r in reports])),
+        "timeout": float(np.mean([_rate(r, scenario, "timeout") for r in reports])),
+        "steering_delta": mean("steering_delta_mean"), "speed": mean("speed_mean"),
+        "route_completion": mean("route_completion_mean"),
+    }
+
+
+def summarise_table(runs: dict[tuple[str, str], list[dict]],
+                    references: dict[str, dict]) -> dict[str, Any]:
+    """The table and the paired tests from the evaluation reports.
+
+    Args:
+        runs: (model, mode) -> one report per seed, in seed order.
+        references: driver name -> report.
+    """
+    rows = {f"{model}/{mode}": {s: _row(reports, s) for s in SCENARIOS}
+            for (model, mode), reports in runs.items()}
+    rows |= {name: {s: _row([report], s) for s in SCENARIOS}
+             for name, report in references.items()}
+    tests = []
+    for model_a, mode_a, model_b, mode_b in COMPARISONS:
+        a, b = runs.get((model_a, mode_a)), runs.get((model_b, mode_b))
+        if not a or not b:
+            continue
+        seeds = min(len(a), len(b))
+        for scenario in (*SCENARIOS, "all"):
+            names = SCENARIOS if scenario == "all" else (scenario,)
+            only_a, only_b, p = mcnemar_p(
+                [x for s in names for x in _successes(a[:seeds], s)],
+                [x for s in names for x in _successes(b[:seeds], s)])
+            tests.append({"a": f"{model_a}/{mode_a}", "b": f"{model_b}/{mode_b}",
+                          "scenario": scenario, "seeds": seeds, "only_a": only_a,
+                          "only_b": only_b, "p": p})
+    return {"rows": rows, "tests": tests}
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def format_markdown(table: dict[str, Any], budget: str, episodes: int) -> str:
+    """``results.md``: the paper's success rates beside ours, the full table, the tests."""
+    rows, lines = table["rows"], []
+    lines += [f"Budget: {budget} (steps ÷ {BUDGETS[budget]}); {episodes} held-out maps per "
+              f"scenario; the final policy of each run (`{CHECKPOINT}/`).", "",
+              "## Success rate (%): the paper beside ours", "",
+              "| model | mode | " + " | ".join(f"{s.upper()} paper | {s.upper()} ours"
+                                               for s in SCENARIOS) + " |",
+              "|---|---|" + "---|---|" * len(SCENARIOS)]
+    for name, row in rows.items():
+        model, _, mode = name.partition("/")
+        paper = PAPER_SUCCESS.get(model, {})
+        cells = []
+        for s in SCENARIOS:
+            ours = _pct(row[s]["success"])
+            if row[s]["seeds"] > 1:
+                low, high = row[s]["success_seed_range"]
+                ours += f" ({_pct(low)}-{_pct(high)})"
+            reported = paper.get(s)
+            cells += ["-" if reported is None else str(reported), ours]
+        lines.append(f"| {model} | {mode or 'reference'} | " + " | ".join(cells) + " |")
+    lines += ["", "Seed ranges in brackets. The paper reports S1 collision / out-of-road rates "
+              "of " + ", ".join(f"{m.upper()} {c} / {o} %" for m, (c, o) in PAPER_S1.items())
+              + ".", "", "## All metrics, mean over seeds", "",
+              "| driver | scenario | success | collision | out of road | timeout | "
+              "mean abs Δsteering | speed m/s | route completion |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for name, row in rows.items():
+        for s in SCENARIOS:
+            r = row[s]
+            lines.append(f"| {name} | {s} | {_pct(r['success'])} | {_pct(r['collision'])} | "
+                         f"{_pct(r['out_of_road'])} | {_pct(r['timeout'])} | "
+                         f"{r['steering_delta']:.3f} | {r['speed']:.2f} | "
+                         f"{_pct(r['route_completion'])} |")
+    lines += ["", "## Paired tests (exact McNemar on success, same maps and seeds)", "",
+              "| A | B | scenario | seeds | only A succeeded | only B succeeded | p |",
+              "|---|---|---|---|---|---|---|"]
+    lines += [f"| {t['a']} | {t['b']} | {t['scenario']} | {t['seeds']} | {t['only_a']} | "
+              f"{t['only_b']} | {t['p']:.3g} |" for t in table["tests"]]
+    return "\n".join(lines) + "\n"
+
+
+def plot_success(table: dict[str, Any], path: Path) -> Path:
+    """Grouped bars of the success rate per scenario, one bar per driver (the paper's style)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = table["rows"]
+    fig, ax = plt.subplots(figsize=(12, 4.5))
+    width = 0.8 / max(len(rows), 1)
+    x = np.arange(len(SCENARIOS))
+    for i, (name, row) in enumerate(rows.items()):
+        values = [100 * row[s]["success"] for s in SCENARIOS]
+        ax.bar(x + i * width, values, width, label=name)
+    ax.set_xticks(x + 0.4 - width / 2, [s.upper() for s in SCENARIOS])
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(ncol=4, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_learning_curves(run_dirs: dict[str, Path], path: Path) -> Path:
+    """Periodic evaluation reward of every run against its training steps."""
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for name, directory in run_dirs.items():
+        with (directory / "evaluations.csv").open(newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        ax.plot([int(r["total_steps"]) for r in rows], [float(r["avg_reward"]) for r in rows],
+                ".-", label=name)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation reward (10 validation maps)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def reproduce(runs: Path, *, budget: str = "quarter", seeds: int = 2,
+              models: Iterable[str] = MODELS, episodes: int = 200, threads: int | None = None,
+              train_only: bool = False,
+              log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> dict:
+    """Train what is missing, evaluate what is missing, write the results; return the table.
+
+    Raises:
+        ValueError: for an unknown budget or model, or non-positive seeds or episodes.
+    """
+    if seeds <= 0 or episodes <= 0:
+        raise ValueError(f"seeds and episodes must be positive, got {seeds} and {episodes}")
+    models = list(models)
+    root = runs / budget
+    run_dirs: dict[str, Path] = {}
+    for model in models:
+        for seed in range(seeds):
+            config = run_model(model, seed, budget)
+            name = f"{model}-seed{seed}"
+            run_dirs[name] = root / name
+            log(f"train {name}: {config.steps} steps -> {run_dirs[name]}")
+            train_model(config, run_dirs[name], threads=threads,
+                        command=["arl", "reproduce", "--budget", budget])
+    if train_only:
+        return {}
+    results = root / "results"
+    results.mkdir(parents=True, exist_ok=True)
+    table_runs: dict[tuple[str, str], list[dict]] = {}
+    for model in models:
+        for mode in MODES:
+            table_runs[model, mode] = []
+            for seed in range(seeds):
+                name = f"{model}-seed{seed}"
+                log(f"evaluate {name} {mode} on {episodes} maps per scenario")
+                table_runs[model, mode].append(_cached(
+                    root / "eval" / f"{name}-{mode}.json",
+                    lambda name=name, mode=mode: evaluate(
+                        run_dirs[name] / CHECKPOINT, list(SCENARIOS), episodes,
+                        adaptive=mode == "adaptive", progress=False)))
+    references = {}
+    for driver in RULE_DRIVERS:
+        log(f"evaluate the {driver} on {episodes} maps per scenario")
+        references[driver] = _cached(root / "eval" / f"{driver}.json", lambda d=driver: evaluate(
+            d, list(SCENARIOS), episodes, progress=False))
+    table = summarise_table(table_runs, references)
+    _write_json(results / "results.json", {"budget": budget, "episodes": episodes,
+                                           "seeds": seeds, **table})
+    (results / "results.md").write_text(format_markdown(table, budget, episodes))
+    plot_success(table, results / "success.png")
+    plot_learning_curves(run_dirs, results / "learning_curves.png")
+    log(f"results in {results}")
+    return table

@@ -1,0 +1,1 @@
+"""Recorded runs: reading MCAP bags, evaluating and replaying them."""

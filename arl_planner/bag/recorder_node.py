@@ -1,0 +1,141 @@
+"""``arl_recorder`` node: records topics to a rosbag2 directory with MCAP storage under ``bags/``.
+
+Subscriptions take the raw CDR bytes (``raw=True``), which go into the bag unchanged
+(:class:`arl_planner.bag.bag.BagWriter`). The stack's topics (``msg_configs/topics.yaml``) are
+subscribed at once with their QoS; any other topic in the ``topics`` parameter is subscribed
+as soon as discovery tells its type. SIGINT and SIGTERM close the bag; a chunk ends every
+``flush_period`` seconds, so after a ``kill -9`` the MCAP file is readable up to its last complete
+chunk (``arl bag eval`` reads it).
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from functools import partial
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.executors import Executor
+from rclpy.node import Node
+
+from arl_planner.bag.bag import BagWriter, check_run_name, default_run_name
+from arl_planner.contract.topics import QosSpec, default_topics
+from arl_planner.ros import ros_io
+from arl_planner.ros.node_main import run_node
+
+NODE_NAME = "arl_recorder"
+DRAIN_QUIET = 0.3
+DRAIN_TIMEOUT = 5.0
+"""After a stop signal: write arriving messages until none came for DRAIN_QUIET s (at most
+DRAIN_TIMEOUT s)."""
+
+
+class Recorder(Node):
+    """Records every topic of its ``topics`` parameter into ``<bag_dir>/<run>/``."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.bag: BagWriter | None = None
+        known = default_topics()
+        self._known = {spec.name: spec for spec in known.topics.values()}
+        self.declare_parameter("topics", [spec.name for spec in known.topics.values()],
+                               ParameterDescriptor(description="topics to record (default: every "
+                                                   "topic of msg_configs/topics.yaml)",
+                                                   read_only=True))
+        self.declare_parameter("bag_dir", "bags", ParameterDescriptor(
+            description="directory of the bags", read_only=True))
+        self.declare_parameter("flush_period", 1.0, ParameterDescriptor(
+            description="seconds between MCAP chunk ends: at most this much is lost to a "
+                        "kill -9 (0.05 to 60)", read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
+        self.declare_parameter("run", "", ParameterDescriptor(
+            description="bag name under bag_dir ([A-Za-z0-9_.-]+; empty: run-<UTC time>); an "
+                        "existing bag is never overwritten", read_only=True))
+        topics = list(self.get_parameter("topics").value)
+        bad = [t for t in topics if not isinstance(t, str) or not t.startswith("/")]
+        if not topics or bad:
+            raise ValueError(f"parameter topics={topics!r}: expected a non-empty list of "
+                             f"absolute topic names; bad entries {bad!r}")
+        run = check_run_name(self.get_parameter("run").value or default_run_name())
+        self.bag = BagWriter(Path(self.get_parameter("bag_dir").value) / run)
+        self._pending = [t for t in topics if t not in self._known]
+        try:
+            for topic in topics:
+                if topic in self._known:
+                    spec = self._known[topic]
+                    self._subscribe(topic, spec.type, spec.qos)
+        except ValueError:  # the bag holds nothing yet: close it, the error says why
+            self.destroy_node()
+            raise
+        if self._pending:
+            self.create_timer(0.5, self._discover)
+        self.create_timer(self.get_parameter("flush_period").value, self.bag.flush)
+        self.get_logger().info(f"recording {len(topics)} topics to {self.bag.path}")
+
+    def _subscribe(self, topic: str, msgtype: str, qos: QosSpec) -> None:
+        assert self.bag is not None
+        self.bag.add_topic(topic, msgtype, [qos])
+        write = self.bag.write
+        clock = self.get_clock()
+
+        def on_message(raw: bytes) -> None:
+            write(topic, clock.now().nanoseconds, raw)
+
+        self.create_subscription(ros_io.message_type(msgtype), topic, on_message,
+                                 ros_io.qos_profile(qos, min_depth=ros_io.BURST_DEPTH),
+                                 raw=True)
+
+    def _discover(self) -> None:
+        types = dict(self.get_topic_names_and_types())
+        for topic in [t for t in self._pending if t in types]:
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            qos = ros_io.qos_spec(publishers[0].qos_profile)
+            self._pending.remove(topic)
+            try:
+                self._subscribe(topic, types[topic][0], qos)
+            except ValueError as exc:  # not installed here, or not a Jazzy type: the rest goes on
+                self.get_logger().error(f"not recording {topic}: {exc}")
+                continue
+            self.get_logger().info(f"recording {topic} ({types[topic][0]})")
+
+    def destroy_node(self) -> None:
+        """Close the bag (summary, index, ``metadata.yaml``), then the node."""
+        if self.bag is not None:
+            self.bag.close()
+            counts = dict(sorted(self.bag.counts.items()))
+            self.get_logger().info(f"closed {self.bag.path}: {sum(counts.values())} messages "
+                                   f"{counts}")
+            self.bag = None
+        super().destroy_node()
+
+
+def _drain_after(stop: list[int], node: Recorder, executor: Executor) -> None:
+    """Spin until a signal is in ``stop``, then until the delivered messages are written."""
+    while not stop and rclpy.ok():
+        executor.spin_once(timeout_sec=0.1)
+    assert node.bag is not None
+    quiet_since, written = time.monotonic(), -1
+    deadline = time.monotonic() + DRAIN_TIMEOUT
+    while time.monotonic() - quiet_since < DRAIN_QUIET and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+        if node.bag.counts.total() != written:
+            quiet_since, written = time.monotonic(), node.bag.counts.total()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Record until SIGINT or SIGTERM, then write what has arrived and close the bag."""
+    # SIGINT / SIGTERM only set a flag, from before the first subscription on: the messages
+    # DDS has already delivered (and acknowledged) to our subscriptions are written before
+    # the bag closes, even when the signal comes while the node is still starting.
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda num, _frame: stop.append(num))
+    run_node(NODE_NAME, Recorder, args, spin=partial(_drain_after, stop), ros_signals=False)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""The contract between the parts: frames, the observation, topics, configuration."""

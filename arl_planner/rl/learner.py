@@ -1,0 +1,104 @@
+"""Online learning for the planner node: a replay buffer filled from the stream and TD3 training
+sessions in a background thread, whose actor replaces the driving one atomically."""
+
+from __future__ import annotations
+
+import copy
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from arl_planner.rl.replay_buffer import ReplayBuffer
+from arl_planner.rl.stream import Transition
+from arl_planner.rl.td3 import TD3, Actor, PolicyInfo
+
+
+class OnlineLearner:
+    """The planner's learner.
+
+    The driving actor is a copy of the agent's: a session trains the agent (and only the
+    agent) in its thread, then swaps a fresh copy in, so inference never sees half-updated
+    weights.
+
+    Args:
+        agent: The TD3 agent loaded from the checkpoint.
+        info: Its policy.json contents.
+        capacity: Replay buffer size.
+        min_transitions: Transitions needed before a session may start (at least one batch).
+    """
+
+    def __init__(self, agent: TD3, info: PolicyInfo, *, capacity: int,
+                 min_transitions: int) -> None:
+        self.agent, self.info = agent, info
+        self.buffer = ReplayBuffer(agent.state_dim, agent.action_dim, capacity, seed=0)
+        self.min_transitions = max(min_transitions, agent.config.batch_size)
+        self.actor: Actor = self._snapshot()
+        self.version = 0
+        self.updates_done = 0
+        self.state = "idle"
+        self.last_message = ""
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+
+    def _snapshot(self) -> Actor:
+        return copy.deepcopy(self.agent.actor).eval().requires_grad_(False)
+
+    def add(self, transition: Transition) -> None:
+        """Store one transition (thread-safe against a running session's sampling)."""
+        with self._lock:
+            self.buffer.add(transition.state, transition.action, transition.next_state,
+                            transition.reward, transition.done)
+
+    def sample(self, batch_size: int) -> tuple[torch.Tensor, ...]:
+        """Mini-batch for `TD3.train`, drawn under the buffer lock."""
+        with self._lock:
+            return self.buffer.sample(batch_size)
+
+    @property
+    def training(self) -> bool:
+        """Whether a session is running."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self, updates: int, *, save_dir: Path | None = None,
+              on_done: Callable[[str], None] | None = None) -> tuple[bool, str]:
+        """Start a session of ``updates`` TD3 updates; return (started, why / what)."""
+        if self.training:
+            return False, (f"a training session is running (policy version {self.version}, "
+                           f"{self.updates_done} updates done); try again when it ends")
+        if len(self.buffer) < self.min_transitions:
+            return False, (f"too few transitions: the buffer holds {len(self.buffer)}, a "
+                           f"session needs at least {self.min_transitions}")
+        if updates < 1:
+            return False, f"retrain.updates is {updates}, expected >= 1"
+        self.state = "training"
+        self._thread = threading.Thread(target=self._run, args=(updates, save_dir, on_done),
+                                        name="arl-retrain", daemon=True)
+        self._thread.start()
+        return True, (f"started {updates} updates on {len(self.buffer)} transitions "
+                      f"(policy version {self.version})")
+
+    def _run(self, updates: int, save_dir: Path | None,
+             on_done: Callable[[str], None] | None) -> None:
+        try:
+            stats = self.agent.train(self, updates)
+            self.actor = self._snapshot()  # one attribute store: the swap is atomic
+            self.version += 1
+            self.updates_done += updates
+            message = (f"policy version {self.version}: {updates} updates, critic loss "
+                       f"{stats.get('critic_loss', float('nan')):.4f}")
+            if save_dir is not None:
+                self.agent.save(save_dir, metadata={
+                    "observation_layout_hash": self.info.observation_layout_hash,
+                    "train_avg_reward": self.info.train_avg_reward,
+                    "steps_trained": self.info.steps_trained + len(self.buffer),
+                    "policy_version": self.version})
+                message += f"; saved to {save_dir}"
+            self.state = "idle"
+        except (ValueError, RuntimeError, OSError) as exc:  # keep driving on the old actor
+            self.state = "failed"
+            message = f"training session failed: {exc}"
+        self.last_message = message
+        if on_done is not None:
+            on_done(message)

@@ -1,0 +1,1 @@
+"""ROS 2: message conversions, the wire formats, the nodes."""

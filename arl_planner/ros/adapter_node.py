@@ -1,0 +1,209 @@
+"""``arl_adapter`` node: feeds episode outcomes to the paper's :class:`AdaptiveModule` and, per
+request, sets the planner's ``retrain.updates`` and calls its ``~/retrain``."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.srv import SetParameters
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+from std_srvs.srv import Trigger
+
+from arl_planner.contract.topics import default_topics
+from arl_planner.rl.adaptive import AdaptiveConfig, AdaptiveModule, TrainingRequest
+from arl_planner.rl.policy import resolve_policy
+from arl_planner.rl.td3 import POLICY_FILE
+from arl_planner.ros import ros_io
+from arl_planner.ros.node_main import run_node
+
+NODE_NAME = "arl_adapter"
+
+
+class Adapter(Node):
+    """The adaptive module as a node (see docs/architecture.md, "ROS nodes")."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.declare_parameter("policy", "default", ParameterDescriptor(
+            description="checkpoint whose policy.json train_avg_reward is the threshold",
+            read_only=True))
+        self.declare_parameter("train_avg_reward", math.nan, ParameterDescriptor(
+            description="threshold; NaN reads it from the policy's policy.json", read_only=True))
+        self.declare_parameter("call_timeout", 5.0, ParameterDescriptor(
+            description="seconds (wall clock) to wait for the planner's answer to a service "
+                        "call before the request is given up (0.5 to 120)", read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.5, to_value=120.0)]))
+        self.call_timeout = float(self.get_parameter("call_timeout").value)
+        for f in dataclasses.fields(AdaptiveConfig):
+            self.declare_parameter(f"adaptive.{f.name}", f.default, ParameterDescriptor(
+                description=f"AdaptiveConfig.{f.name}", read_only=True))
+        config = AdaptiveConfig(**{f.name: self.get_parameter(f"adaptive.{f.name}").value
+                                   for f in dataclasses.fields(AdaptiveConfig)})
+        self.module = AdaptiveModule(self._threshold(), config)
+        self.topics = default_topics()
+        qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
+        self.decisions = self.create_publisher(DiagnosticArray,
+                                               self.topics.adapter_decisions.name,
+                                               qos["adapter_decisions"])
+        self.create_subscription(DiagnosticArray, self.topics.episode_outcome.name,
+                                 self._on_outcome, qos["episode_outcome"])
+        self.create_subscription(DiagnosticArray, self.topics.crash.name, self._on_crash,
+                                 qos["crash"])
+        self.create_subscription(DiagnosticArray, self.topics.planner_status.name,
+                                 self._on_planner_status, qos["planner_status"])
+        services = self.topics.services
+        self.set_params = self.create_client(SetParameters,
+                                             services["planner_set_parameters"].name)
+        self.retrain = self.create_client(Trigger, services["retrain"].name)
+        self.queue: deque[tuple[int, TrainingRequest]] = deque()
+        self.busy = False
+        self.planner_training = False  # a request waits for the planner's running session
+        self._call: tuple[Future, float, int, TrainingRequest] | None = None
+        """The service call in flight: future, when it was made (monotonic s), the outcome's
+        stamp, the request. A call given up on may still be carried out by the planner."""
+        # Wall clock: with use_sim_time, sim time stops when the bridge or planner does.
+        self.create_timer(0.25, self._check_call, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.crashes = 0
+        self.get_logger().info(f"threshold (training average reward) {self.module.average}")
+
+    def _threshold(self) -> float:
+        value = self.get_parameter("train_avg_reward").value
+        if math.isfinite(value):
+            return float(value)
+        policy = self.get_parameter("policy").value
+        path = resolve_policy(policy) / POLICY_FILE
+        return float(json.loads(path.read_text(encoding="utf-8"))["train_avg_reward"])
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name == "train_avg_reward" and not isinstance(p.value, float):
+                return SetParametersResult(successful=False, reason=(
+                    f"train_avg_reward {p.value!r}, expected a float (NaN: from policy.json)"))
+        return SetParametersResult(successful=True)
+
+    def _decide(self, stamp_ns: int, values: dict, message: str) -> None:
+        self.get_logger().info(f"{message}: {values}")
+        self.decisions.publish(ros_io.diagnostic_array("arl_adapter", values, stamp_ns,
+                                                       message=message))
+
+    def _on_crash(self, msg: DiagnosticArray) -> None:
+        self.crashes += 1
+        self.get_logger().info(f"crash event: {ros_io.diagnostic_values(msg)}")
+
+    def _on_planner_status(self, msg: DiagnosticArray) -> None:
+        self.planner_training = ros_io.diagnostic_values(msg).get("training_state") == "training"
+        self._next()
+
+    def _on_outcome(self, msg: DiagnosticArray) -> None:
+        values = ros_io.diagnostic_values(msg)
+        stamp = ros_io.from_time(msg.header.stamp)
+        try:
+            requests = self.module.observe_episode(float(values["reward"]), values["outcome"],
+                                                   int(values["steps"]))
+        except (KeyError, ValueError) as exc:
+            self._decide(stamp, {"error": str(exc)}, "ignored a malformed outcome")
+            return
+        self._decide(stamp, {"episode": values.get("episode", ""), "outcome": values["outcome"],
+                             "reward": values["reward"], "average": self.module.average,
+                             "crashes_seen": self.crashes,
+                             "requests": ",".join(r.rule for r in requests) or "none",
+                             "reasons": "; ".join(r.reason for r in requests)},
+                     "retrain" if requests else "no retraining")
+        self.queue.extend((stamp, r) for r in requests)
+        self._next()
+
+    def _next(self) -> None:
+        if self.busy or self.planner_training or not self.queue:
+            return
+        stamp, request = self.queue.popleft()
+        if not (self.set_params.service_is_ready() and self.retrain.service_is_ready()):
+            self._decide(stamp, {"rule": request.rule, "updates": request.updates},
+                         "dropped: the planner's services are not available")
+            self._next()
+            return
+        self.busy = True
+        param = Parameter("retrain.updates", Parameter.Type.INTEGER, request.updates)
+        self._watch(self.set_params.call_async(SetParameters.Request(
+            parameters=[param.to_parameter_msg()])), stamp, request, self._on_params_set)
+
+    def _watch(self, future: Future, stamp: int, request: TrainingRequest,
+               done: Callable[[Future, int, TrainingRequest], None]) -> None:
+        self._call = (future, time.monotonic(), stamp, request)
+
+        def on_done(f: Future) -> None:
+            if self._call is not None and self._call[0] is f:  # not one given up on
+                self._call = None
+                done(f, stamp, request)
+
+        future.add_done_callback(on_done)
+
+    def _check_call(self) -> None:
+        if (self._call is None or self._call[0].done()
+                or time.monotonic() - self._call[1] < self.call_timeout):
+            return
+        future, _, stamp, request = self._call
+        self._call = None
+        future.cancel()
+        self.busy = False
+        self._decide(stamp, {"rule": request.rule, "updates": request.updates},
+                     f"service call timed out after {self.call_timeout} s: the planner does "
+                     "not answer")
+        self._next()
+
+    def _failed(self, future: Future, stamp: int, request: TrainingRequest) -> bool:
+        if future.exception() is None and future.result() is not None:
+            return False
+        self.busy = False
+        self._decide(stamp, {"rule": request.rule, "error": repr(future.exception())},
+                     "service call failed")
+        self._next()
+        return True
+
+    def _on_params_set(self, future: Future, stamp: int, request: TrainingRequest) -> None:
+        if self._failed(future, stamp, request):
+            return
+        result = future.result().results[0]
+        if not result.successful:
+            self.busy = False
+            self._decide(stamp, {"rule": request.rule, "reason": result.reason},
+                         "planner refused retrain.updates")
+            self._next()
+            return
+        self._watch(self.retrain.call_async(Trigger.Request()), stamp, request,
+                    self._on_retrained)
+
+    def _on_retrained(self, future: Future, stamp: int, request: TrainingRequest) -> None:
+        if self._failed(future, stamp, request):
+            return
+        self.busy = False
+        response = future.result()
+        if not response.success and "session is running" in response.message:
+            # Not a decision: the request waits until the planner reports it is idle.
+            self.queue.appendleft((stamp, request))
+            self.planner_training = True
+            return
+        self._decide(stamp, {"rule": request.rule, "updates": request.updates,
+                             "reason": request.reason, "retrain_success": response.success,
+                             "retrain_message": response.message},
+                     "retrain started" if response.success else "retrain refused")
+        self._next()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the adapter until shutdown."""
+    run_node(NODE_NAME, Adapter, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,62 @@
+"""The ``main()`` every node shares: init, spin, clean shutdown, a clear exit on bad parameters."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from arl_planner.contract.config import ConfigError
+
+
+def _spin(_node: Node, executor: Executor) -> None:
+    executor.spin()
+
+
+def run_node(name: str, make: Callable[[], Node], args: list[str] | None = None,
+             spin: Callable[[Node, Executor], None] = _spin, ros_signals: bool = True) -> None:
+    """Create a node with ``make`` and spin it until shutdown.
+
+    Args:
+        name: Node name, for the error message.
+        make: Builds the node (after ``rclpy.init``).
+        args: ROS arguments.
+        spin: How to spin it on its executor, one ``SingleThreadedExecutor`` for the node's
+            lifetime (``rclpy.spin_once(node)`` adds and removes the node each call, so its
+            wait set is rebuilt every time); default ``executor.spin()``.
+        ros_signals: Whether rclpy handles SIGINT and SIGTERM (shutting the context down);
+            False for a node that installed its own handlers.
+
+    Raises:
+        SystemExit: With code 2 when a parameter or file is invalid, after logging why.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL if ros_signals
+               else SignalHandlerOptions.NO)
+    node = None
+    code = 0
+    try:
+        node = make()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spin(node, executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError:
+        # When SIGINT shuts the context down mid-take, rclpy can raise a bare RuntimeError
+        # from its executor ("Unable to convert call argument"); only then is it a clean stop.
+        if rclpy.ok():
+            raise
+    except (InvalidParameterValueException, ConfigError, OSError, ValueError) as exc:
+        print(f"{name}: cannot start: {exc}", file=sys.stderr)  # a bad parameter
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        raise SystemExit(code)

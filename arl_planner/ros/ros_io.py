@@ -1,0 +1,315 @@
+"""Pure conversions between the stack's plain data and ROS 2 messages (no ``rclpy.init``).
+
+A :class:`~arl_planner.contract.frame.Frame` becomes Odometry, two LaserScans, two Paths and a
+Joy that share one header stamp, and back. Poses keep their yaw bit-exactly: the quaternion is
+nudged by a few ulps until :func:`quaternion_yaw` gives the yaw back. LaserScan and Joy fields
+are float32 by definition; the simulator produces scans and commands at that precision, so a
+frame survives the round trip exactly.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+from nav_msgs.msg import Odometry, Path
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import Joy, LaserScan
+from std_msgs.msg import Header
+
+from arl_planner.contract import frame as plain
+from arl_planner.contract.observation import ObservationError
+from arl_planner.contract.topics import QosSpec
+from arl_planner.ros import path_wire
+
+MAP_FRAME = "map"
+BASE_FRAME = "base_link"
+_NUDGES = (0, 1, -1, 2, -2, 3, -3, 4, -4)
+
+
+HOT_PATH_PUB = {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)}
+HOT_PATH_SUB = {"event_callbacks": SubscriptionEventCallbacks(use_default_callbacks=False)}
+"""Keyword arguments of the bridge's and the planner's publishers and subscriptions: without
+rclpy's default QoS-event handlers (incompatible-QoS and -type warnings). Each handler is a
+waitable that the executor adds to its wait set on every wake-up, in Python: dropping them cuts
+the CPU time per lockstep step of each node by about a quarter (bench/stack.py). QoS mismatches
+with outside tools show in ``ros2 topic info -v``; every QoS of the stack is topics.yaml's."""
+
+BURST_DEPTH = 1000
+"""History depth of endpoints that must not drop a burst: the recorder's readers, the bag
+player's writers (a recorded burst is replayed as one)."""
+
+
+def qos_profile(spec: QosSpec, min_depth: int = 1) -> QoSProfile:
+    """The rclpy QoS profile of a :class:`~arl_planner.contract.topics.QosSpec`, with a history
+    of at least ``min_depth``."""
+    return QoSProfile(
+        depth=max(spec.depth, min_depth),
+        reliability={"reliable": ReliabilityPolicy.RELIABLE,
+                     "best_effort": ReliabilityPolicy.BEST_EFFORT}[spec.reliability],
+        durability={"volatile": DurabilityPolicy.VOLATILE,
+                    "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}[spec.durability],
+        history={"keep_last": HistoryPolicy.KEEP_LAST,
+                 "keep_all": HistoryPolicy.KEEP_ALL}[spec.history])
+
+
+def qos_spec(profile: QoSProfile) -> QosSpec:
+    """The :class:`~arl_planner.contract.topics.QosSpec` of an rclpy profile (the inverse of
+    :func:`qos_profile` for the policies the stack uses)."""
+    return QosSpec(
+        reliability="best_effort" if profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        else "reliable",
+        durability="transient_local" if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else "volatile",
+        history="keep_all" if profile.history == HistoryPolicy.KEEP_ALL else "keep_last",
+        depth=max(int(profile.depth), 1))
+
+
+@cache
+def message_type(name: str) -> type:
+    """The message class of ``pkg/msg/Type``.
+
+    Raises:
+        ValueError: If ``name`` is not of that form or the type is not installed.
+    """
+    package, kind, cls = ([*name.split("/"), "", ""])[:3]
+    if kind != "msg" or not package or not cls or name.count("/") != 2:
+        raise ValueError(f"message type {name!r} is malformed, expected 'pkg/msg/Type'")
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), cls)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"message type {name!r} is not installed here") from exc
+
+
+def to_time(stamp_ns: int) -> Time:
+    """builtin_interfaces/Time of a non-negative nanosecond stamp."""
+    if stamp_ns < 0:
+        raise ValueError(f"stamp {stamp_ns} ns is negative, expected >= 0")
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def from_time(stamp: Time) -> int:
+    """Nanoseconds of a builtin_interfaces/Time."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def header(stamp_ns: int, frame_id: str = MAP_FRAME) -> Header:
+    """A std_msgs/Header."""
+    return Header(stamp=to_time(stamp_ns), frame_id=frame_id)
+
+
+def quaternion_yaw(q: Quaternion) -> float:
+    """Yaw of a quaternion about z (``2 atan2(z, w)``; exact for quaternions from here)."""
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+def _exact_zw(half: float, z0: float, w0: float) -> tuple[float, float]:
+    # sin/cos/atan2 each round, so the plain quaternion can miss the yaw by an ulp or two;
+    # a few ulps of z and w (|q| stays 1 to 1e-15) reach the exact value.
+    for dz in _NUDGES:
+        z = _ulps(z0, dz)
+        for dw in _NUDGES:
+            w = _ulps(w0, dw)
+            if math.atan2(z, w) == half:
+                return z, w
+    return z0, w0
+
+
+def yaw_quaternion(yaw: float) -> Quaternion:
+    """A z-axis quaternion whose :func:`quaternion_yaw` is ``yaw`` bit for bit.
+
+    Exact for yaw in (-2 pi, 2 pi]; outside that range the yaw comes back wrapped by 2 pi.
+    """
+    z, w = yaw_zw(np.array([yaw]))[0].tolist()  # the same numbers as a Path's poses
+    return Quaternion(x=0.0, y=0.0, z=z, w=w)
+
+
+def yaw_zw(yaws: np.ndarray) -> np.ndarray:
+    """(N, 2) ``z, w`` of the quaternions :func:`yaw_quaternion` gives for ``yaws``: the
+    vectorised sin and cos, and the ulp search only where they miss."""
+    half = np.asarray(yaws, dtype=float).reshape(-1) / 2.0
+    zw = np.column_stack([np.sin(half), np.cos(half)])
+    for i, (h, z, w) in enumerate(zip(half.tolist(), *zw.T.tolist(), strict=True)):
+        if math.atan2(z, w) != h:
+            zw[i] = _exact_zw(h, z, w)
+    return zw
+
+
+def _ulps(value: float, n: int) -> float:
+    for _ in range(abs(n)):
+        value = math.nextafter(value, math.inf if n > 0 else -math.inf)
+    return value
+
+
+def pose_message(x: float, y: float, yaw: float) -> Pose:
+    """A geometry_msgs/Pose at ``x, y`` with the yaw's exact quaternion."""
+    return Pose(position=Point(x=float(x), y=float(y), z=0.0), orientation=yaw_quaternion(yaw))
+
+
+def _pose_xyyaw(pose: Pose) -> tuple[float, float, float]:
+    return pose.position.x, pose.position.y, quaternion_yaw(pose.orientation)
+
+
+WIRE_KEYS = ("centerline", "checkpoints")
+"""Frame parts that travel as serialised bytes (:mod:`arl_planner.ros.path_wire`): published with
+``publish(bytes)``, subscribed with ``raw=True``."""
+
+
+@dataclass
+class FrameMessages:
+    """The six messages of one frame, all stamped with the frame's stamp. The two Paths are
+    serialised bytes when built here or received raw, or Path messages from anywhere else."""
+
+    odom: Odometry
+    lidar: LaserScan
+    side: LaserScan
+    centerline: Path | bytes
+    checkpoints: Path | bytes
+    cmd_applied: Joy
+
+
+def stamp_of(msg: Any) -> int:
+    """The header stamp [ns] of a message, or of a serialised Path (bytes, see
+    :data:`WIRE_KEYS`).
+
+    Raises:
+        ObservationError: If bytes are not a readable Path.
+    """
+    if isinstance(msg, bytes):
+        stamp = path_wire.stamp_ns(msg)
+        return stamp if stamp is not None else from_time(_read_path(msg).header.stamp)
+    return from_time(msg.header.stamp)
+
+
+def _read_path(raw: bytes) -> Path:
+    try:
+        return deserialize_message(raw, Path)
+    except RuntimeError as exc:  # rclpy's RMWError for malformed CDR
+        raise ObservationError(f"a Path of {len(raw)} bytes cannot be read: {exc}") from exc
+
+
+def scan_message(scan: plain.Scan, stamp_ns: int, frame_id: str = BASE_FRAME) -> LaserScan:
+    """A sensor_msgs/LaserScan of a :class:`~arl_planner.contract.frame.Scan` (float32 fields)."""
+    ranges = np.asarray(scan.ranges, dtype=np.float32)
+    angle_max = scan.angle_min + scan.angle_increment * max(len(ranges) - 1, 0)
+    # Rounded here, as DDS would round them, so in-process and received messages are equal.
+    f32 = np.float32
+    return LaserScan(header=header(stamp_ns, frame_id), angle_min=float(f32(scan.angle_min)),
+                     angle_max=float(f32(angle_max)),
+                     angle_increment=float(f32(scan.angle_increment)), range_min=0.0,
+                     range_max=float(f32(scan.range_max)), ranges=ranges.tolist())
+
+
+def path_bytes(poses: np.ndarray, stamp_ns: int) -> bytes:
+    """The serialised nav_msgs/Path of (N, 3) ``x, y, yaw`` poses in ``map``: the bytes
+    ``serialize_message(path_message(poses, stamp_ns))`` gives (with zero padding), built
+    without message objects."""
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    return path_wire.encode_path(np.column_stack([poses[:, :2], yaw_zw(poses[:, 2])]), stamp_ns,
+                                 MAP_FRAME)
+
+
+def path_message(poses: np.ndarray, stamp_ns: int) -> Path:
+    """A nav_msgs/Path of (N, 3) ``x, y, yaw`` poses in ``map``."""
+    head = header(stamp_ns)
+    return Path(header=head, poses=[PoseStamped(header=head, pose=pose_message(x, y, yaw))
+                                    for x, y, yaw in np.asarray(poses, dtype=float).tolist()])
+
+
+def joy_message(axes: Any, stamp_ns: int) -> Joy:
+    """A sensor_msgs/Joy with ``axes = [steering, throttle]`` (float32)."""
+    return Joy(header=header(stamp_ns, BASE_FRAME),
+               axes=np.asarray(axes, dtype=np.float32).reshape(-1).tolist())
+
+
+def frame_messages(frame: plain.Frame) -> FrameMessages:
+    """The messages the bridge publishes for one frame."""
+    stamp, odom = frame.stamp_ns, frame.odom
+    msg = Odometry(header=header(stamp), child_frame_id=BASE_FRAME)
+    msg.pose.pose = pose_message(odom.x, odom.y, odom.yaw)
+    msg.twist.twist.linear.x = float(odom.speed)
+    msg.twist.twist.angular.z = float(odom.yaw_rate)
+    return FrameMessages(odom=msg, lidar=scan_message(frame.lidar, stamp),
+                         side=scan_message(frame.side, stamp),
+                         centerline=path_bytes(frame.centerline, stamp),
+                         checkpoints=path_bytes(frame.checkpoints, stamp),
+                         cmd_applied=joy_message(frame.cmd_applied, stamp))
+
+
+def pose_stamped(frame: plain.Frame) -> PoseStamped:
+    """The ego pose of a frame as geometry_msgs/PoseStamped (for visualisation)."""
+    return PoseStamped(header=header(frame.stamp_ns),
+                       pose=pose_message(frame.odom.x, frame.odom.y, frame.odom.yaw))
+
+
+def _scan(msg: LaserScan) -> plain.Scan:
+    return plain.Scan(angle_min=float(msg.angle_min), angle_increment=float(msg.angle_increment),
+                      range_max=float(msg.range_max),
+                      ranges=np.asarray(msg.ranges, dtype=np.float32).astype(float))
+
+
+def _path(msg: Path | bytes) -> np.ndarray:
+    if isinstance(msg, bytes):
+        decoded = path_wire.decode_path(msg)
+        if decoded is not None:
+            return decoded[1]
+        msg = _read_path(msg)  # what the fast reader does not take (see decode_path)
+    return np.array([_pose_xyyaw(p.pose) for p in msg.poses], dtype=float).reshape(-1, 3)
+
+
+def frame_from_messages(msgs: FrameMessages) -> plain.Frame:
+    """Rebuild the :class:`~arl_planner.contract.frame.Frame` from its six messages.
+
+    Raises:
+        ObservationError: If the messages do not share one stamp, or a Path cannot be read.
+    """
+    stamps = {name: stamp_of(getattr(msgs, name))
+              for name in ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")}
+    if len(set(stamps.values())) != 1:
+        raise ObservationError(f"frame messages carry different stamps {stamps}, expected one")
+    x, y, yaw = _pose_xyyaw(msgs.odom.pose.pose)
+    twist = msgs.odom.twist.twist
+    odom = plain.Odometry(x=x, y=y, yaw=yaw, speed=twist.linear.x, yaw_rate=twist.angular.z)
+    return plain.Frame(stamp_ns=stamps["odom"], odom=odom, lidar=_scan(msgs.lidar),
+                       side=_scan(msgs.side), centerline=_path(msgs.centerline),
+                       checkpoints=_path(msgs.checkpoints),
+                       cmd_applied=np.asarray(msgs.cmd_applied.axes, dtype=np.float32)
+                       .astype(float))
+
+
+# --- diagnostics ---------------------------------------------------------------------------
+
+def _text(value: Any) -> str:
+    if isinstance(value, float | np.floating):
+        return repr(float(value))  # repr round-trips a float exactly
+    return str(value)
+
+
+def diagnostic_array(name: str, values: Mapping[str, Any], stamp_ns: int, *,
+                     message: str = "", level: bytes = DiagnosticStatus.OK) -> DiagnosticArray:
+    """A DiagnosticArray with one status ``name`` holding ``values`` as key/value strings."""
+    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id="arl",
+                              values=[KeyValue(key=k, value=_text(v)) for k, v in values.items()])
+    return DiagnosticArray(header=header(stamp_ns), status=[status])
+
+
+def diagnostic_values(msg: DiagnosticArray) -> dict[str, str]:
+    """The key/value pairs of every status of ``msg``, plus ``name``/``message`` of the first."""
+    out: dict[str, str] = {}
+    for status in msg.status:
+        out.update({kv.key: kv.value for kv in status.values})
+    if msg.status:
+        out.setdefault("name", msg.status[0].name)
+        out.setdefault("message", msg.status[0].message)
+    return out

@@ -1,0 +1,100 @@
+"""arl train / arl eval end to end on tiny budgets: files, resume, adaptive evaluation, CLI."""
+
+import json
+
+import pytest
+
+from arl_planner.apps.cli import main
+from arl_planner.apps.evaluation import evaluate, format_table
+from arl_planner.apps.experiment import train_model
+from arl_planner.apps.models import load_model
+from arl_planner.rl.td3 import TD3
+
+TINY = """
+name: tiny
+description: a few hundred steps on the straight road
+training: adaptive
+steps: 400
+lateral_reward: true
+scenario: straight
+start_timesteps: 100
+eval_freq: 200
+eval_episodes: 1
+td3: {hidden: [16, 16], batch_size: 32}
+"""
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("run")
+    (root / "tiny.yaml").write_text(TINY)
+    model = load_model(root / "tiny.yaml")
+    summary = train_model(model, root / "out", threads=1, command=["arl", "train", "tiny"])
+    return root, model, summary
+
+
+def test_run_directory(run):
+    root, _, summary = run
+    out = root / "out"
+    for name in ("progress.csv", "evaluations.csv", "learning_curve.png", "summary.json",
+                 "best/policy.json", "last/actor.safetensors", "last/optim.safetensors"):
+        assert (out / name).is_file(), name
+    assert summary["steps"] == 400 and summary["episodes"] >= 1
+    assert len((out / "evaluations.csv").read_text().splitlines()) == 3  # header + 2 evals
+    policy = json.loads((out / "last" / "policy.json").read_text())
+    assert policy["steps_trained"] == 400
+    assert policy["metadata"]["command"] == "arl train tiny"
+    assert policy["metadata"]["model"]["seed"] == 0
+    assert policy["metadata"]["git_revision"]
+    assert policy["metadata"]["scenario_overrides"] == {"reward": {"lateral": True}}
+
+
+def test_resume_continues_the_step_count(run, tmp_path):
+    root, _, _ = run
+    longer = load_model(root / "tiny.yaml", {"steps": 600})
+    summary = train_model(longer, tmp_path / "resumed", resume=root / "out" / "last", threads=1)
+    assert summary["steps"] == 200 and summary["steps_trained"] == 600
+    _, info = TD3.load(tmp_path / "resumed" / "last", expected_layout_hash=None)
+    assert info.steps_trained == 600
+    with pytest.raises(ValueError, match="already has 600 steps"):
+        train_model(longer, tmp_path / "again", resume=tmp_path / "resumed" / "last")
+
+
+def test_static_and_adaptive_evaluation(run):
+    root, _, _ = run
+    static = evaluate(root / "out" / "last", ["straight"], 2, adaptive=False, progress=False)
+    result = static["scenarios"]["straight"]
+    assert result["episodes"] == 2
+    assert [r["map_seed"] for r in result["records"]] == [100_000, 100_001]
+    assert sum(o["count"] for o in result["outcomes"].values()) == 2
+    assert "adaptive" not in result
+    # A model with training: adaptive is evaluated adaptively unless told otherwise, and an
+    # adaptive evaluation repeats exactly.
+    adaptive = evaluate(root / "out" / "last", ["straight"], 2, progress=False)
+    assert adaptive["adaptive"] is True
+    again = evaluate(root / "out" / "last", ["straight"], 2, adaptive=True, progress=False)
+    assert again["scenarios"] == adaptive["scenarios"]
+    stats = adaptive["scenarios"]["straight"]["adaptive"]
+    assert stats["sessions"] == len(stats["log"])
+    assert all(entry["rule"] in {"significant_drop", "subtle_drop", "batch_cycle"}
+               for entry in stats["log"])
+    assert "straight" in format_table(adaptive)
+
+
+def test_cli_eval_writes_json_and_plot(run, tmp_path, capsys):
+    root, _, _ = run
+    code = main(["eval", "--policy", str(root / "out" / "best"), "--scenarios", "straight",
+                 "--episodes", "1", "--json", str(tmp_path / "r.json"),
+                 "--plot", str(tmp_path / "r.png"), "--quiet"])
+    assert code == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["scenarios"]["straight"]["episodes"] == 1
+    assert (tmp_path / "r.png").stat().st_size > 1000
+    assert "success" in capsys.readouterr().out
+
+
+def test_cli_reports_bad_input(tmp_path, capsys):
+    assert main(["eval", "--policy", str(tmp_path / "nope")]) == 2
+    assert "no checkpoint directory" in capsys.readouterr().err
+    assert main(["train", "--model", "m9"]) == 2
+    assert "unknown model 'm9'" in capsys.readouterr().err

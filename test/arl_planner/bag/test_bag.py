@@ -1,0 +1,175 @@
+"""Bags without DDS: writing raw CDR, reading back (also after a crash), bad bags, offline
+metrics, the candidate policy open-loop, transitions for offline learning."""
+
+from __future__ import annotations
+
+import itertools
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader
+
+from arl_planner.apps.offline_recording import record_offline
+from arl_planner.bag.bag import BagError, BagWriter, iter_messages, open_bag
+from arl_planner.bag.bag_eval import bag_transitions, evaluate_bag, load_recording, plot_bag
+from arl_planner.contract.topics import default_topics
+from arl_planner.rl.metrics import summarise
+from arl_planner.rl.policy import resolve_policy
+from arl_planner.ros import ros_io
+
+TOPICS = default_topics()
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
+    path = tmp_path_factory.mktemp("bags") / "run"
+    return path, record_offline(path, 2, scenario="straight", seed=3)
+
+
+def test_bag_is_rosbag2_mcap_v9_with_qos_and_type_hashes(recorded) -> None:
+    path, _ = recorded
+    with Reader(path) as reader:  # rosbags reads it back as a rosbag2 bag
+        assert reader.message_count > 0
+        conns = {c.topic: c for c in reader.connections}
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    step = conns[TOPICS.episode_step.name]
+    assert step.digest.startswith("RIHS01_")
+    assert step.ext.offered_qos_profiles[0].depth == TOPICS.episode_step.qos.depth
+    with (path / "run.mcap").open("rb") as f:  # and so does the mcap library
+        summary = make_reader(f).get_summary()
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+
+
+def test_a_bag_is_never_overwritten(recorded) -> None:
+    path, _ = recorded
+    with pytest.raises(BagError, match="exists already; a bag is never overwritten"):
+        BagWriter(path)
+
+
+def test_offline_metrics_equal_those_of_the_run(recorded, tmp_path: Path) -> None:
+    path, records = recorded
+    report, rec = evaluate_bag(path)
+    assert report["summary"] == summarise(records, dt=0.1)
+    assert report["finalised"] and report["stopped"] is None
+    assert [e["outcome"] for e in report["episodes"]] == [r.outcome for r in records]
+    assert [p.name for p in plot_bag(report, rec, tmp_path)] == ["episodes.png",
+                                                                 "trajectories.png"]
+
+
+def test_the_driving_policy_agrees_with_itself_open_loop(recorded) -> None:
+    path, _ = recorded
+    report, _ = evaluate_bag(path, policy=resolve_policy("default"))
+    assert report["policy"]["agreement"] == 1.0
+    assert report["policy"]["mean_abs_diff"]["steering"] < 1e-5
+    assert report["policy"]["q_candidate_mean"] == pytest.approx(
+        report["policy"]["q_recorded_mean"], abs=1e-3)
+
+
+def test_transitions_from_a_bag_chain_observations(recorded) -> None:
+    path, records = recorded
+    transitions = bag_transitions(load_recording(path, frames=True))
+    assert len(transitions) == sum(r.steps for r in records)
+    assert sum(t.done for t in transitions) == sum(r.outcome != "timeout" for r in records)
+    for a, b in itertools.pairwise(transitions):
+        if not a.done:
+            np.testing.assert_array_equal(a.next_state, b.state)
+
+
+def test_a_truncated_bag_is_read_up_to_the_damage(recorded, tmp_path: Path) -> None:
+    path, _ = recorded
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    data = (path / "run.mcap").read_bytes()
+    # A kill -9: no summary, no footer, the last chunk half-written.
+    (cut / "cut.mcap").write_bytes(data[: int(len(data) * 0.8)])
+    scan = open_bag(cut)
+    n = sum(1 for _ in iter_messages(scan))
+    assert not scan.finalised and n > 0
+    assert "damaged or cut short" in scan.stopped and f"read {n} messages" in scan.stopped
+    report, _ = evaluate_bag(cut)
+    assert report["stopped"] == scan.stopped
+    full, _ = evaluate_bag(path)
+    assert report["summary"]["episodes"] >= 1 and report["incomplete_episodes"] == [1]
+    assert report["episodes"] == full["episodes"][:len(report["episodes"])]
+
+
+def _copy_bag(source: Path, bag: BagWriter, change=lambda _topic, raw: raw) -> BagWriter:
+    """Write every message of ``source`` into ``bag``, through ``change(topic, raw)``."""
+    for topic, t, raw in iter_messages(open_bag(source)):
+        spec = next(s for s in TOPICS.topics.values() if s.name == topic)
+        bag.add_topic(topic, spec.type, [spec.qos])
+        bag.write(topic, t, change(topic, raw))
+    return bag
+
+
+def test_a_bag_missing_topics_is_refused_naming_them(tmp_path: Path) -> None:
+    bag = BagWriter(tmp_path / "odom_only")
+    bag.add_topic(TOPICS.odom.name, TOPICS.odom.type, [TOPICS.odom.qos])
+    bag.close()
+    with pytest.raises(BagError, match=r"lacks the topics \['/arl/episode/outcome', "
+                                       r"'/arl/episode/step'\]"):
+        evaluate_bag(tmp_path / "odom_only")
+
+
+def test_unknown_types_are_skipped_with_a_warning(recorded, tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    path, records = recorded
+    bag = BagWriter(tmp_path / "extra")
+    bag.add_topic("/tf", "tf2_msgs/msg/TFMessage", [TOPICS.odom.qos])
+    _copy_bag(path, bag).write("/tf", 1, b"\x00\x01\x00\x00" + b"\x00" * 4)
+    bag.close()
+    original = ros_io.message_type
+
+    def not_installed(name: str) -> type:  # a machine without tf2_msgs
+        if name.startswith("tf2_msgs/"):
+            raise ValueError(f"message type {name!r} is not installed here")
+        return original(name)
+
+    monkeypatch.setattr(ros_io, "message_type", not_installed)
+    with pytest.warns(UserWarning, match="topic /tf: message type 'tf2_msgs/msg/TFMessage' is "
+                                         "unknown here; its 1 messages are skipped"):
+        report, _ = evaluate_bag(tmp_path / "extra")
+    assert report["skipped_unknown_types"] == {"/tf": "tf2_msgs/msg/TFMessage"}
+    assert report["summary"] == summarise(records, dt=0.1)
+
+
+def test_a_malformed_path_is_refused_naming_its_topic(recorded, tmp_path: Path) -> None:
+    path, _ = recorded
+    centerline = TOPICS.centerline.name
+    _copy_bag(path, BagWriter(tmp_path / "bad_path"),
+              lambda topic, raw: b"\x00\x00\x00\x00" if topic == centerline else raw).close()
+    evaluate_bag(tmp_path / "bad_path")  # the metrics do not read the Paths
+    with pytest.raises(BagError, match=f"the {centerline} message logged at .* is malformed"):
+        load_recording(tmp_path / "bad_path", frames=True)
+
+
+@pytest.mark.parametrize("metadata, expected", [
+    ("rosbag2_bagfile_information: {version: 9, storage_identifier: sqlite3, "
+     "relative_file_paths: [x.db3], topics_with_message_count: []}", "expected 'mcap'"),
+    ("rosbag2_bagfile_information: {version: 99, storage_identifier: mcap, "
+     "relative_file_paths: [], topics_with_message_count: []}", "expected <= 9"),
+    ("[not, a, mapping", "is not a rosbag2 metadata file"),
+    ("rosbag2_bagfile_information: {version: 9, storage_identifier: mcap, "
+     "relative_file_paths: [gone.mcap], topics_with_message_count: []}", "do not exist"),
+])
+def test_bad_metadata_is_refused(tmp_path: Path, metadata: str, expected: str) -> None:
+    (tmp_path / "metadata.yaml").write_text(metadata)
+    with pytest.raises(BagError, match=expected):
+        open_bag(tmp_path)
+
+
+def test_not_a_bag_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(BagError, match="does not exist"):
+        open_bag(tmp_path / "nothing")
+    with pytest.raises(BagError, match=r"neither metadata\.yaml nor any \.mcap"):
+        open_bag(tmp_path)
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    scan = open_bag(tmp_path)
+    assert list(iter_messages(scan)) == [] and "damaged or cut short" in scan.stopped
+    shutil.rmtree(tmp_path)

@@ -1,0 +1,76 @@
+"""Frame assembly by stamp, transitions from the stream, and the online learner."""
+
+import time
+
+import numpy as np
+import pytest
+
+from arl_planner.contract.config import ConfigError
+from arl_planner.contract.topics import default_topics, parse_topics
+from arl_planner.rl.learner import OnlineLearner
+from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
+from arl_planner.rl.td3 import TD3, PolicyInfo, TD3Config
+
+
+def test_assembler_completes_frames_in_any_order_and_again_when_repeated() -> None:
+    asm = FrameAssembler(("a", "b"), keep=2)
+    assert asm.add("a", 2, "a2") is None
+    assert asm.add("a", 1, "a1") is None
+    assert asm.newest_incomplete() == (2, ["b"])
+    assert asm.add("b", 1, "b1") == {"a": "a1", "b": "b1"}
+    assert asm.add("b", 2, "b2") == {"a": "a2", "b": "b2"}
+    asm.add("a", 2, "a2")
+    assert asm.add("b", 2, "b2") is not None  # a repeated frame is answered again
+    for stamp in (5, 6, 7):
+        asm.add("a", stamp, stamp)
+    assert asm.newest_incomplete() == (7, ["b"])
+    asm.discard_up_to(7)
+    assert asm.newest_incomplete() is None
+    with pytest.raises(ValueError, match="not a frame part"):
+        asm.add("c", 1, None)
+
+
+def test_collector_joins_observations_and_step_reports_once() -> None:
+    col = TransitionCollector()
+    o0, o1 = np.zeros(3, np.float32), np.ones(3, np.float32)
+    assert col.observation(0, o0, [0.0, 0.0]) is None
+    step = {"previous_stamp_ns": "0", "reward": "0.5", "terminated": "True"}
+    assert col.step(100, step) is None
+    t = col.observation(100, o1, [0.25, -1.0])
+    assert isinstance(t, Transition) and t.reward == 0.5 and t.done
+    np.testing.assert_array_equal(t.state, o0)
+    np.testing.assert_array_equal(t.action, [0.25, -1.0])
+    assert col.observation(100, o1, [0.25, -1.0]) is None  # repeated frame: no duplicate
+
+
+def test_learner_refuses_until_enough_transitions_then_swaps_a_new_actor(tmp_path) -> None:
+    agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
+    info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
+                      observation_layout_hash="h", train_avg_reward=1.0, steps_trained=5,
+                      total_it=0, metadata={})
+    learner = OnlineLearner(agent, info, capacity=100, min_transitions=0)
+    ok, why = learner.start(5)
+    assert not ok and "too few transitions" in why and "0" in why
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        learner.add(Transition(rng.random(4), rng.uniform(-1, 1, 2), rng.random(4), 1.0, False))
+    old = learner.actor
+    ok, why = learner.start(5, save_dir=tmp_path / "saved")
+    assert ok, why
+    deadline = time.monotonic() + 30
+    while learner.training and time.monotonic() < deadline:
+        time.sleep(0.01)  # a thread has no event to wait on here; bounded poll
+    assert learner.version == 1 and learner.updates_done == 5 and learner.actor is not old
+    assert learner.state == "idle" and "saved to" in learner.last_message
+    _, saved = TD3.load(tmp_path / "saved", expected_layout_hash="h")
+    assert saved.steps_trained == 15 and saved.metadata["policy_version"] == 1
+
+
+def test_topics_config_is_validated() -> None:
+    assert default_topics().services["retrain"].name == "/arl_planner/retrain"
+    with pytest.raises(ConfigError, match="depth"):
+        parse_topics({"topics": {"x": {"name": "/x", "type": "std_msgs/msg/Empty", "qos": {
+            "reliability": "reliable", "durability": "volatile", "history": "keep_last",
+            "depth": 0}}}, "services": {}}, "t.yaml")
+    with pytest.raises(ConfigError, match="missing"):
+        parse_topics({"topics": {}, "services": {}}, "t.yaml")
