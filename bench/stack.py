@@ -38,10 +38,9 @@ from arl_planner.apps.stack import (
     node_commands,
     ros_env,
 )
-from arl_planner.contract.observation import default_layout
 from arl_planner.contract.topics import default_topics
+from arl_planner.rl.checkpoint import load_policy
 from arl_planner.rl.policy import DEFAULT_POLICY
-from arl_planner.rl.td3 import load_actor_only
 from arl_planner.ros import ros_io
 from arl_sim_bridge.env import ArlDrivingEnv
 
@@ -129,7 +128,7 @@ def stack_run(scenario: str, episodes: int, seed: int, policy: Path, timeout: fl
 
 def inprocess_run(scenario: str, steps: int, seed: int, policy: Path) -> dict:
     """The same policy driving the env directly for ``steps`` steps."""
-    actor, _ = load_actor_only(policy, expected_layout_hash=default_layout().layout_hash)
+    actor, _ = load_policy(policy)
     env = ArlDrivingEnv(scenario)
     obs, _ = env.reset(seed=seed)
     start = time.perf_counter()

@@ -24,10 +24,16 @@ from arl_planner.contract.observation import default_layout
 from arl_planner.contract.outcomes import OUTCOMES
 from arl_planner.rl.adaptive import AdaptiveModule
 from arl_planner.rl.baseline import PurePursuitDriver
+from arl_planner.rl.checkpoint import (
+    PolicyInfo,
+    load_policy,
+    load_trainable,
+    read_policy_info,
+)
 from arl_planner.rl.metrics import EpisodeRecord, summarise
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.rl.replay_buffer import ReplayBuffer
-from arl_planner.rl.td3 import TD3, PolicyInfo, load_actor_only, read_policy_info
+from arl_planner.rl.td3 import TD3
 from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
 from arl_sim_bridge.expert import ExpertDriver
 
@@ -81,13 +87,12 @@ def make_driver(policy: str | Path, *, adaptive: bool = False) -> Driver:
         expert = ExpertDriver()
         return Driver("privileged expert", lambda env, _obs: expert.act(env.world))
     path = resolve_policy(policy)
-    layout_hash = default_layout().layout_hash
     if adaptive:
-        agent, info = TD3.load(path, expected_layout_hash=layout_hash)
+        agent, info = load_trainable(path)
         act, kind = agent.select_action, "TD3 agent"
     else:
         agent = None
-        actor, info = load_actor_only(path, expected_layout_hash=layout_hash)
+        actor, info = load_policy(path)
         act, kind = actor.act, "TD3 policy"
     return Driver(f"{kind} {path}", lambda _env, obs: act(obs), info, agent)
 

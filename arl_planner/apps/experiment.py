@@ -28,6 +28,7 @@ import torch
 
 from arl_planner.apps.models import ModelConfig
 from arl_planner.contract.observation import default_layout
+from arl_planner.rl.checkpoint import load_trainable
 from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.td3 import TD3
 from arl_planner.rl.training import Evaluation, TrainingEpisode, TrainingLoop, TrainingResult
@@ -196,7 +197,7 @@ def _load_resume_state(directory: Path, model: ModelConfig,
         raise ValueError(f"{directory.parent} holds an unfinished run of another model "
                          f"configuration ({saved}), not of {_model_json(model)}; train into "
                          f"another --out directory")
-    agent, _ = TD3.load(directory / "agent", expected_layout_hash=layout_hash)
+    agent, _ = load_trainable(directory / "agent")
     return agent, ReplayBuffer.load(directory / "buffer.safetensors"), state
 
 
@@ -250,7 +251,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
     if saved is not None:
         agent, buffer, state = _load_resume_state(saved, model, layout.layout_hash)
     elif resume is not None:
-        agent, info = TD3.load(resume, expected_layout_hash=layout.layout_hash)
+        agent, info = load_trainable(resume, layout=layout)
         state["done_before"] = info.steps_trained
     else:
         agent = TD3(layout.size, 2, 1.0, model.td3_config())

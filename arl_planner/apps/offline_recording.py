@@ -14,9 +14,9 @@ from rclpy.serialization import serialize_message
 from arl_planner.bag.bag import BagWriter
 from arl_planner.contract.observation import build_observation, default_layout
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.rl.checkpoint import load_policy
 from arl_planner.rl.metrics import EpisodeRecord
 from arl_planner.rl.policy import resolve_policy
-from arl_planner.rl.td3 import load_actor_only
 from arl_planner.ros import ros_io
 from arl_sim_bridge import markers
 from arl_sim_bridge.stepper import Stepper
@@ -45,7 +45,7 @@ def record_offline(path: Path, episodes: int, *, scenario: str = "straight", see
 def _record(path: Path, episodes: int, scenario: str, seed: int, policy: str,
             flush_every: int) -> list[EpisodeRecord]:
     layout = default_layout()
-    actor, _ = load_actor_only(resolve_policy(policy), expected_layout_hash=layout.layout_hash)
+    actor, _ = load_policy(resolve_policy(policy), layout=layout)
     topics = default_topics().topics
     sim = Stepper(scenario, seed=seed)
     bag = BagWriter(path)

@@ -185,9 +185,9 @@ def open_loop(rec: Recording, policy: Path) -> dict[str, Any]:
     """
     import torch
 
-    from arl_planner.rl.td3 import TD3
+    from arl_planner.rl.checkpoint import load_trainable
 
-    agent, info = TD3.load(policy, expected_layout_hash=default_layout().layout_hash)
+    agent, info = load_trainable(policy)
     stamps = sorted(set(rec.frames) & set(rec.commands))
     obs, stamps = _observations(rec, stamps)
     if not stamps:
@@ -321,8 +321,8 @@ def train_from_bags(bags: list[Path], init: Path, out: Path, *, updates: int,
         BagError: If a bag cannot be read or holds no transitions.
         ValueError: If ``updates`` < 1.
     """
+    from arl_planner.rl.checkpoint import load_trainable
     from arl_planner.rl.replay_buffer import ReplayBuffer
-    from arl_planner.rl.td3 import TD3
 
     if updates < 1:
         raise ValueError(f"updates={updates}, expected >= 1")
@@ -330,7 +330,7 @@ def train_from_bags(bags: list[Path], init: Path, out: Path, *, updates: int,
     transitions = [t for bag in bags for t in bag_transitions(load_recording(bag, frames=True))]
     if not transitions:
         raise BagError(f"the bags {[str(b) for b in bags]} hold no complete transition")
-    agent, info = TD3.load(init, expected_layout_hash=layout.layout_hash)
+    agent, info = load_trainable(init, layout=layout)
     buffer = ReplayBuffer(layout.size, 2, len(transitions), seed=seed)
     for t in transitions:
         buffer.add(t.state, t.action, t.next_state, t.reward, t.done)

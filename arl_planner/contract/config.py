@@ -12,6 +12,7 @@ import math
 import operator
 import types
 import typing
+from numbers import Integral, Real
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -159,3 +160,13 @@ def _check_scalar(hint: Any, value: Any, f: dataclasses.Field, where: str) -> An
     if choices is not None and value not in choices:
         raise ConfigError(f"{where}: got {value!r}, expected one of {list(choices)}")
     return value
+
+
+def is_kind(value: Any, kind: type) -> bool:
+    """Whether ``value`` is a ``kind`` (int or float) as JSON and YAML give them."""
+    # JSON has no int/float split (2.0 may come back as 2), bool is an int subclass, and
+    # numpy scalars are Real / Integral without being float / int.
+    if isinstance(value, bool):
+        return False
+    abstract = {float: Real, int: Integral}.get(kind, kind)
+    return isinstance(value, abstract)

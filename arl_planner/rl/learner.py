@@ -10,9 +10,11 @@ from pathlib import Path
 
 import torch
 
+from arl_planner.rl.checkpoint import PolicyInfo
+from arl_planner.rl.networks import Actor
 from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.stream import Transition
-from arl_planner.rl.td3 import TD3, Actor, PolicyInfo
+from arl_planner.rl.td3 import TD3
 
 
 class OnlineLearner:

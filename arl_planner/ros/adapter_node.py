@@ -21,8 +21,8 @@ from std_srvs.srv import Trigger
 
 from arl_planner.contract.topics import default_topics
 from arl_planner.rl.adaptive import AdaptiveConfig, AdaptiveModule, TrainingRequest
+from arl_planner.rl.checkpoint import POLICY_FILE
 from arl_planner.rl.policy import resolve_policy
-from arl_planner.rl.td3 import POLICY_FILE
 from arl_planner.ros import ros_io
 from arl_planner.ros.node_main import run_node
 

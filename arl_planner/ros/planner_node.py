@@ -36,10 +36,11 @@ from arl_planner.contract.config import ConfigError
 from arl_planner.contract.observation import ObservationError, build_observation, default_layout
 from arl_planner.contract.outcomes import SAFE_COMMAND
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.rl.checkpoint import CheckpointError, load_policy, load_trainable
 from arl_planner.rl.learner import OnlineLearner
+from arl_planner.rl.networks import Actor
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.rl.stream import FrameAssembler, TransitionCollector
-from arl_planner.rl.td3 import TD3, Actor, CheckpointError, load_actor_only
 from arl_planner.ros import ros_io
 from arl_planner.ros.node_main import run_node
 
@@ -211,16 +212,15 @@ class Planner(LifecycleNode):
         self.learner = self.actor_only = None
 
     def _load(self, policy: str) -> tuple[OnlineLearner | None, str | None]:
-        layout_hash = default_layout().layout_hash
         try:
             path = resolve_policy(policy)
         except FileNotFoundError as exc:
             return None, self._refuse(f"refused policy {policy!r}: {exc}")
         try:
-            agent, info = TD3.load(path, expected_layout_hash=layout_hash)
+            agent, info = load_trainable(path)
         except CheckpointError as exc:
             try:  # an inference-only checkpoint (actor + policy.json) still drives
-                self.actor_only, _ = load_actor_only(path, expected_layout_hash=layout_hash)
+                self.actor_only, _ = load_policy(path)
             except CheckpointError as actor_exc:
                 return None, self._refuse(f"refused policy {policy!r}: {actor_exc}")
             self.no_learning = f"policy {policy!r} cannot be trained: {exc}"

@@ -11,7 +11,8 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from arl_planner.rl.td3 import TD3, CheckpointError, TD3Config, load_actor_only
+from arl_planner.rl.checkpoint import CheckpointError, load_actor_only
+from arl_planner.rl.td3 import TD3, TD3Config
 
 STATE_DIM, ACTION_DIM = 5, 2
 LAYOUT = "0123456789abcdef"
@@ -108,7 +109,7 @@ def test_missing_file_is_named(checkpoint: Path, name: str) -> None:
 
 def test_missing_directory(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match="does not exist"):
-        load_actor_only(tmp_path / "nowhere")
+        load_actor_only(tmp_path / "nowhere", expected_layout_hash=None)
 
 
 def test_shape_mismatch_names_tensor_and_shapes(checkpoint: Path) -> None:
@@ -126,7 +127,7 @@ def test_missing_and_unexpected_tensors_are_named(checkpoint: Path) -> None:
     save_file(tensors, checkpoint / "actor.safetensors")
     message = r"missing tensors \['layers.0.bias'\], unexpected tensors \['extra'\]"
     with pytest.raises(CheckpointError, match=message):
-        load_actor_only(checkpoint)
+        load_actor_only(checkpoint, expected_layout_hash=None)
 
 
 def test_layout_hash_mismatch_shows_both(checkpoint: Path) -> None:
@@ -149,7 +150,7 @@ def test_non_finite_weight_is_named(checkpoint: Path, file: str) -> None:
 def test_corrupt_json(checkpoint: Path) -> None:
     (checkpoint / "policy.json").write_text('{"config": {', encoding="utf-8")
     with pytest.raises(CheckpointError, match=r"policy\.json is not valid JSON"):
-        load_actor_only(checkpoint)
+        load_actor_only(checkpoint, expected_layout_hash=None)
 
 
 def test_corrupt_tensor_file(checkpoint: Path) -> None:
@@ -214,5 +215,26 @@ def test_shipped_default_policy_still_loads_and_trains() -> None:
 
     stats = agent.train(Sampler(), iterations=2)
     assert np.isfinite(stats["critic_loss"]) and stats["actor_updates"] == 1
-    actor, _ = load_actor_only(path)
+    actor, _ = load_actor_only(path, expected_layout_hash=None)
     assert actor.act(np.zeros(59)).shape == (2,)
+
+
+def test_load_policy_checks_layout_and_dimensions_always(tmp_path: Path) -> None:
+    from arl_planner.contract.observation import default_layout
+    from arl_planner.rl.checkpoint import load_policy, load_trainable
+
+    layout = default_layout()
+    # The right hash, other sizes: it would load, then fail on the first frame.
+    TD3(58, 2, 1.0, TD3Config(hidden=(8, 8))).save(tmp_path / "narrow", metadata={
+        "observation_layout_hash": layout.layout_hash, "train_avg_reward": 0.0,
+        "steps_trained": 0})
+    for load in (load_policy, load_trainable):
+        with pytest.raises(CheckpointError, match="maps 58 observations to 2 actions, expected 59"):
+            load(tmp_path / "narrow")
+    TD3(59, 2, 1.0, TD3Config(hidden=(8, 8))).save(tmp_path / "other", metadata={
+        "observation_layout_hash": "not-this-one", "train_avg_reward": 0.0, "steps_trained": 0})
+    with pytest.raises(CheckpointError, match="trained on observation layout 'not-this-one'"):
+        load_policy(tmp_path / "other")
+    shipped = Path(__file__).resolve().parents[3] / "arl_planner" / "default_policy"
+    actor, info = load_policy(shipped)
+    assert info.state_dim == layout.size and actor.act(np.zeros(layout.size)).shape == (2,)

@@ -7,9 +7,10 @@ import pytest
 
 from arl_planner.contract.config import ConfigError
 from arl_planner.contract.topics import default_topics, parse_topics
+from arl_planner.rl.checkpoint import PolicyInfo
 from arl_planner.rl.learner import OnlineLearner
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
-from arl_planner.rl.td3 import TD3, PolicyInfo, TD3Config
+from arl_planner.rl.td3 import TD3, TD3Config
 
 
 def test_assembler_completes_frames_in_any_order_and_again_when_repeated() -> None:

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from arl_planner.rl.td3 import TD3, Actor, Critic, TD3Config, _relu_, _relu_grad
+from arl_planner.rl.networks import Actor, Critic
+from arl_planner.rl.td3 import TD3, TD3Config, _relu_, _relu_grad
 
 STATE_DIM, ACTION_DIM, MAX_ACTION, BATCH = 4, 2, 1.5, 6
 
