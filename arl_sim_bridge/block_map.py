@@ -40,7 +40,7 @@ from highway_env.road.road import RoadNetwork
 
 from arl_sim_bridge.scenario import MapConfig
 
-# MetaDrive's block parameter ranges (PAPER_NOTES.md; pg_space.py for the junctions).
+# MetaDrive's block parameter ranges (docs/paper_notes.md; pg_space.py for the junctions).
 STRAIGHT_LENGTH = (40.0, 80.0)
 CURVE_LENGTH = (40.0, 80.0)
 CURVE_RADIUS = (25.0, 60.0)

@@ -1,4 +1,4 @@
-"""Reward and termination, as the paper's code ran them (PAPER_NOTES.md).
+"""Reward and termination, as the paper's code ran them (docs/paper_notes.md).
 
 Dense: ``driving * progress * lateral_factor + speed * v / v_max``; a terminal outcome's reward
 replaces the dense one.

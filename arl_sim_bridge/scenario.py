@@ -96,7 +96,7 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Reward terms (PAPER_NOTES.md: dense reward, terminal rewards replace it)."""
+    """Reward terms (docs/paper_notes.md: dense reward, terminal rewards replace it)."""
 
     driving: float = field(doc="c1: reward per metre of progress")
     speed: float = field(doc="c2: reward times v / v_max")

@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.models import load_model
+from arl_planner.bag.plots import pyplot
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -30,10 +31,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def _plot(runs: dict[str, Path], png: Path, steps: int) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (train_ax, eval_ax) = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     out = {}

@@ -1,5 +1,5 @@
 # The planner's observation: MetaDrive's LidarStateObservation as the paper's code used it
-# (PAPER_NOTES.md), 9 ego + 10 navigation + 40 lidar = 59 values, each clipped to [0, 1].
+# (docs/paper_notes.md), 9 ego + 10 navigation + 40 lidar = 59 values, each clipped to [0, 1].
 # arl_planner/contract/observation.py builds it from the standard topics; its layout hash (over this
 # file's `layout` and `normalisation`) is stored with every checkpoint.
 layout:

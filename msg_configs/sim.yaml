@@ -1,5 +1,5 @@
 # Defaults of every scenario field. A scenario file (scenarios/*.yaml) overrides any subset.
-# Units are SI unless a name says otherwise. Sources: ../shared/PAPER_NOTES.md (MetaDrive's
+# Units are SI unless a name says otherwise. Sources: docs/paper_notes.md (MetaDrive's
 # PG maps and the paper authors' code).
 name: default
 description: MetaDrive-style procedural map with IDM traffic

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import default_layout
 from arl_planner.contract.outcomes import OUTCOMES
 from arl_planner.rl.adaptive import AdaptiveModule
@@ -210,10 +211,7 @@ def format_table(report: dict[str, Any]) -> str:
 
 def plot_report(report: dict[str, Any], path: Path) -> Path:
     """Bar chart of success, collision and out-of-road rates per scenario (the paper's style)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     names = list(report["scenarios"])
     groups = {"success": ["success"], "collision": ["crash_vehicle", "crash_object"],

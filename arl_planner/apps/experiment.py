@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from arl_planner.apps.models import ModelConfig
+from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import default_layout
 from arl_planner.rl.checkpoint import load_trainable
 from arl_planner.rl.replay_buffer import ReplayBuffer
@@ -136,10 +137,7 @@ class _RunLog:
 
 def _plot_learning_curve(directory: Path, rewards: list[float], steps: list[int],
                          evaluations: list[tuple[int, float]]) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     ends = np.cumsum(steps)

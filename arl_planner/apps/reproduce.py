@@ -27,6 +27,7 @@ import numpy as np
 from arl_planner.apps.evaluation import RULE_DRIVERS, evaluate
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.models import ModelConfig, load_model
+from arl_planner.bag.plots import pyplot
 
 BUDGETS = {"quarter": 4, "full": 1}
 """Budget name -> divisor of each model's steps (the paper's 1e6 and 2e6)."""
@@ -199,10 +200,7 @@ def format_markdown(table: dict[str, Any], budget: str, episodes: int) -> str:
 
 def plot_success(table: dict[str, Any], path: Path) -> Path:
     """Grouped bars of the success rate per scenario, one bar per driver (the paper's style)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     rows = table["rows"]
     fig, ax = plt.subplots(figsize=(12, 4.5))
@@ -226,10 +224,7 @@ def plot_learning_curves(run_dirs: dict[str, Path], path: Path) -> Path:
     """Periodic evaluation reward of every run against its training steps."""
     import csv
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for name, directory in run_dirs.items():

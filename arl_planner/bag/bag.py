@@ -115,10 +115,6 @@ class BagWriter:
             topic, msgtype, typestore=_typestore(),
             offered_qos_profiles=[rosbags_qos(q) for q in qos])
 
-    def has_topic(self, topic: str) -> bool:
-        """Whether ``topic`` was declared."""
-        return topic in self._connections
-
     def write(self, topic: str, stamp_ns: int, raw: bytes) -> None:
         """Append one serialised message of a declared topic, logged at ``stamp_ns``."""
         self._writer.write(self._connections[topic], stamp_ns, raw)

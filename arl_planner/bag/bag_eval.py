@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from arl_planner.bag.bag import BagError, BagScan, decode, iter_messages, open_bag
+from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import ObservationError, build_observation, default_layout
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.rl.metrics import EpisodeBuilder, summarise
@@ -252,10 +253,7 @@ def plot_bag(report: dict[str, Any], rec: Recording, out: Path, *,
              max_trajectories: int = 6) -> list[Path]:
     """``episodes.png`` (outcome and reward per episode, steering and speed traces) and
     ``trajectories.png`` (top-down ego paths over the recorded road) in ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out.mkdir(parents=True, exist_ok=True)
     records = rec.episodes.records()

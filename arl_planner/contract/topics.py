@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 from arl_planner.contract.config import ConfigError, config_dir, load_yaml
 
@@ -129,13 +128,6 @@ def parse_topics(data: dict, where: str) -> Topics:
         if missing:
             raise ConfigError(f"{where}: {kind} {missing} are missing")
     return Topics(topics, services)
-
-
-def load_topics(path: Path | str | None = None) -> Topics:
-    """Load ``msg_configs/topics.yaml`` (or ``path``)."""
-    if path is None:
-        return default_topics()
-    return parse_topics(load_yaml(path), str(path))
 
 
 @lru_cache(maxsize=1)

@@ -14,8 +14,6 @@ FAILURE_OUTCOMES = frozenset(outcomes.FAILURE_OUTCOMES)
 """Episode outcomes that count as failures (the significant-drop rule fires on them)."""
 EPISODE_OUTCOMES = frozenset(outcomes.OUTCOMES)
 """Every outcome the bridge reports on /arl/episode/outcome."""
-RULES = ("significant_drop", "subtle_drop", "batch_cycle")
-"""Names of the three rules, as used in `TrainingRequest.rule`."""
 
 
 @dataclass(frozen=True)
