@@ -69,13 +69,10 @@ def _typestore() -> Any:
 
 def rosbags_qos(spec: QosSpec) -> Qos:
     """The rosbags QoS record of a :class:`~arl_planner.contract.topics.QosSpec`."""
-    return Qos(history={"keep_last": QosHistory.KEEP_LAST,
-                        "keep_all": QosHistory.KEEP_ALL}[spec.history],
-               depth=spec.depth,
-               reliability={"reliable": QosReliability.RELIABLE,
-                            "best_effort": QosReliability.BEST_EFFORT}[spec.reliability],
-               durability={"volatile": QosDurability.VOLATILE,
-                           "transient_local": QosDurability.TRANSIENT_LOCAL}[spec.durability],
+    names = spec.policy_names()
+    return Qos(history=QosHistory[names["history"]], depth=spec.depth,
+               reliability=QosReliability[names["reliability"]],
+               durability=QosDurability[names["durability"]],
                deadline=UNSPECIFIED, lifespan=UNSPECIFIED, liveliness=QosLiveliness.AUTOMATIC,
                liveliness_lease_duration=UNSPECIFIED, avoid_ros_namespace_conventions=False)
 

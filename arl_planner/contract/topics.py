@@ -25,12 +25,30 @@ FRAME_TOPICS = ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_appli
 
 @dataclass(frozen=True)
 class QosSpec:
-    """A QoS profile as plain data."""
+    """A QoS profile as plain data. The policies are the rmw policy names in lower case, so
+    :meth:`policy_names` gives the member names of rclpy's and rosbags' QoS enums alike."""
 
     reliability: str
     durability: str
     history: str
     depth: int
+
+    def policy_names(self) -> dict[str, str]:
+        """``{"reliability": "RELIABLE", "durability": "VOLATILE", "history": "KEEP_LAST"}``
+        and so on: the enum member names of each policy."""
+        return {"reliability": self.reliability.upper(), "durability": self.durability.upper(),
+                "history": self.history.upper()}
+
+    @classmethod
+    def from_policy_names(cls, reliability: str, durability: str, history: str,
+                          depth: int) -> QosSpec:
+        """The spec of enum member names (the inverse of :meth:`policy_names`); a policy the
+        stack does not use (SYSTEM_DEFAULT, ...) reads as the rmw default of its kind."""
+        names = (reliability.lower(), durability.lower(), history.lower())
+        defaults = ("reliable", "volatile", "keep_last")
+        allowed = (RELIABILITY, DURABILITY, HISTORY)
+        picked = [n if n in ok else d for n, ok, d in zip(names, allowed, defaults, strict=True)]
+        return cls(*picked, depth=max(int(depth), 1))
 
 
 @dataclass(frozen=True)

@@ -53,26 +53,18 @@ player's writers (a recorded burst is replayed as one)."""
 def qos_profile(spec: QosSpec, min_depth: int = 1) -> QoSProfile:
     """The rclpy QoS profile of a :class:`~arl_planner.contract.topics.QosSpec`, with a history
     of at least ``min_depth``."""
-    return QoSProfile(
-        depth=max(spec.depth, min_depth),
-        reliability={"reliable": ReliabilityPolicy.RELIABLE,
-                     "best_effort": ReliabilityPolicy.BEST_EFFORT}[spec.reliability],
-        durability={"volatile": DurabilityPolicy.VOLATILE,
-                    "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}[spec.durability],
-        history={"keep_last": HistoryPolicy.KEEP_LAST,
-                 "keep_all": HistoryPolicy.KEEP_ALL}[spec.history])
+    names = spec.policy_names()
+    return QoSProfile(depth=max(spec.depth, min_depth),
+                      reliability=ReliabilityPolicy[names["reliability"]],
+                      durability=DurabilityPolicy[names["durability"]],
+                      history=HistoryPolicy[names["history"]])
 
 
 def qos_spec(profile: QoSProfile) -> QosSpec:
     """The :class:`~arl_planner.contract.topics.QosSpec` of an rclpy profile (the inverse of
     :func:`qos_profile` for the policies the stack uses)."""
-    return QosSpec(
-        reliability="best_effort" if profile.reliability == ReliabilityPolicy.BEST_EFFORT
-        else "reliable",
-        durability="transient_local" if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-        else "volatile",
-        history="keep_all" if profile.history == HistoryPolicy.KEEP_ALL else "keep_last",
-        depth=max(int(profile.depth), 1))
+    return QosSpec.from_policy_names(profile.reliability.name, profile.durability.name,
+                                     profile.history.name, profile.depth)
 
 
 @cache

@@ -105,3 +105,19 @@ def test_every_topic_has_a_valid_qos() -> None:
     for spec in topics.topics.values():
         assert qos_profile(spec.qos).depth == spec.qos.depth
     assert topics.cmd.name == "/arl/cmd"
+
+
+def test_qos_specs_round_trip_through_rclpy_and_rosbags() -> None:
+    from rclpy.qos import QoSProfile
+
+    from arl_planner.bag.bag import rosbags_qos
+    from arl_planner.contract.topics import QosSpec
+    from arl_planner.ros.ros_io import qos_spec
+
+    for spec in {s.qos for s in default_topics().topics.values()}:
+        assert qos_spec(qos_profile(spec)) == spec
+        bag = rosbags_qos(spec)
+        assert (bag.reliability.name, bag.durability.name, bag.history.name, bag.depth) == (
+            *spec.policy_names().values(), spec.depth)
+    # Policies the stack does not use read as the rmw defaults of their kind.
+    assert qos_spec(QoSProfile(depth=0)) == QosSpec("reliable", "volatile", "keep_last", 1)
