@@ -29,7 +29,6 @@ import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.signals import SignalHandlerOptions
 
 from arl_planner.apps.stack import (
     Processes,
@@ -42,6 +41,7 @@ from arl_planner.contract.topics import default_topics
 from arl_planner.rl.checkpoint import load_policy
 from arl_planner.rl.policy import DEFAULT_POLICY
 from arl_planner.ros import ros_io
+from arl_planner.ros.node_main import own_context
 from arl_sim_bridge.env import ArlDrivingEnv
 
 REALTIME_PERIOD_S = 0.1  # the bridge's default rate, 10 Hz
@@ -64,8 +64,7 @@ def stack_run(scenario: str, episodes: int, seed: int, policy: Path, timeout: fl
     options = StackOptions(scenario=scenario, policy=str(policy),
                            episodes=0 if realtime_s else episodes, seed=seed, domain_id=domain,
                            with_adapter=False, mode="realtime" if realtime_s else "lockstep")
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    context = own_context(domain)
     node = rclpy.create_node("arl_bench", context=context)
     topics = default_topics()
     arrivals: list[float] = []

@@ -145,11 +145,11 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
     from arl_planner.contract.topics import default_topics
     from arl_planner.rl.metrics import EpisodeBuilder, summarise
     from arl_planner.ros import ros_io
+    from arl_planner.ros.node_main import own_context
 
     domain = isolated_domain_id() if options.domain_id is None else options.domain_id
     env = ros_env(domain)
@@ -159,8 +159,7 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
     outcomes: list[dict[str, str]] = []
     start = time.monotonic()
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    context = own_context(domain)
     # Subscribe before the nodes start, so that discovery is done before the first outcome.
     node = rclpy.create_node("arl_stack", context=context)
     spec = default_topics().episode_outcome
@@ -272,14 +271,12 @@ def call_retrain(domain_id: int, timeout: float = 10.0) -> tuple[bool, str]:
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
     from std_srvs.srv import Trigger
 
     from arl_planner.contract.topics import default_topics
+    from arl_planner.ros.node_main import own_context
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id,
-               signal_handler_options=SignalHandlerOptions.NO)
+    context = own_context(domain_id)
     try:
         node = rclpy.create_node("arl_retrain_client", context=context)
         name = default_topics().services["retrain"].name

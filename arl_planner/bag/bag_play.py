@@ -29,10 +29,10 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
     """
     import rclpy
     from rclpy.duration import Duration
-    from rclpy.signals import SignalHandlerOptions
 
     from arl_planner.contract.topics import QosSpec, default_topics
     from arl_planner.ros import ros_io
+    from arl_planner.ros.node_main import own_context
 
     if not rate > 0:
         raise BagError(f"rate={rate}, expected a positive number")
@@ -41,9 +41,7 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
     if missing:
         raise BagError(f"topics {missing} are not in bag {path}; it holds {sorted(scan.listed)}")
     known = {spec.name: spec for spec in default_topics().topics.values()}
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id,
-               signal_handler_options=SignalHandlerOptions.NO)
+    context = own_context(domain_id)
     node = rclpy.create_node("arl_bag_play", context=context)
     publishers: dict[str, Any] = {}
     sent: dict[str, int] = {}

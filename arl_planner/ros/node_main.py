@@ -6,12 +6,23 @@ import sys
 from collections.abc import Callable
 
 import rclpy
+from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from arl_planner.contract.config import ConfigError
+
+
+def own_context(domain_id: int | None) -> Context:
+    """An initialised rclpy context of its own on ``domain_id`` (None: the environment's), with
+    no signal handlers (the caller keeps its own); end it with ``rclpy.try_shutdown(context=)``.
+    What ``arl stack``, ``arl retrain``, ``arl bag play`` and the benches run their own node on."""
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    return context
 
 
 def _spin(_node: Node, executor: Executor) -> None:
