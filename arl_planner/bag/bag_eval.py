@@ -216,10 +216,13 @@ def bag_transitions(rec: Recording) -> list[Transition]:
     obs, kept = _observations(rec, stamps)
     out = []
     for row, stamp in zip(obs, kept, strict=True):
-        for item in (collector.observation(stamp, row, rec.frames[stamp].cmd_applied.axes),
-                     collector.step(stamp, steps[stamp]) if stamp in steps else None):
-            if item is not None:
-                out.append(item)
+        items = [collector.observation(stamp, row, rec.frames[stamp].cmd_applied.axes)]
+        if stamp in steps:
+            try:
+                items.append(collector.step(stamp, steps[stamp]))
+            except ValueError as exc:  # a bad report loses its transition, not the bag
+                warnings.warn(f"skipped the step report at {stamp} ns: {exc}", stacklevel=2)
+        out += [item for item in items if item is not None]
     return out
 
 

@@ -78,7 +78,8 @@ class TransitionCollector:
     def __init__(self, keep: int = 32) -> None:
         self.keep = keep
         self._obs: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
-        self._steps: OrderedDict[int, dict[str, str]] = OrderedDict()
+        self._steps: OrderedDict[int, tuple[int, float, bool]] = OrderedDict()
+        """Checked step reports: stamp -> (previous stamp, reward, terminated)."""
 
     def observation(self, stamp_ns: int, obs: np.ndarray, cmd_applied: np.ndarray
                     ) -> Transition | None:
@@ -88,8 +89,12 @@ class TransitionCollector:
         return self._link(stamp_ns)
 
     def step(self, stamp_ns: int, values: dict[str, str]) -> Transition | None:
-        """Record a step report (``/arl/episode/step`` values); return its transition, if any."""
-        self._steps[stamp_ns] = values
+        """Record a step report (``/arl/episode/step`` values); return its transition, if any.
+
+        Raises:
+            ValueError: For a report that lacks a key or holds a bad value (it is not kept).
+        """
+        self._steps[stamp_ns] = _step_values(values)
         self._trim(self._steps)
         return self._link(stamp_ns)
 
@@ -101,10 +106,36 @@ class TransitionCollector:
         values = self._steps.get(stamp_ns)
         if values is None or stamp_ns not in self._obs:
             return None
-        previous = self._obs.get(int(values["previous_stamp_ns"]))
+        previous_stamp, reward, terminated = values
+        previous = self._obs.get(previous_stamp)
         if previous is None:
             return None
         del self._steps[stamp_ns]  # a repeated frame must not add the transition twice
         next_obs, action = self._obs[stamp_ns]
-        return Transition(previous[0], action, next_obs, float(values["reward"]),
-                          values["terminated"] == "True")
+        return Transition(previous[0], action, next_obs, reward, terminated)
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _step_values(values: dict[str, str]) -> tuple[int, float, bool]:
+    """``previous_stamp_ns``, ``reward`` and ``terminated`` of a step report, checked.
+
+    Raises:
+        ValueError: Naming the key that is missing or the value that is not what is expected.
+    """
+    missing = sorted({"previous_stamp_ns", "reward", "terminated"} - set(values))
+    if missing:
+        raise ValueError(f"step report lacks {missing}")
+    try:
+        previous = int(values["previous_stamp_ns"])
+        reward = float(values["reward"])
+    except ValueError as exc:
+        raise ValueError(f"step report previous_stamp_ns {values['previous_stamp_ns']!r} / "
+                         f"reward {values['reward']!r}: expected an int and a number") from exc
+    if not abs(reward) <= _FLOAT32_MAX:  # NaN fails too
+        raise ValueError(f"step report reward {values['reward']!r} is not a finite float32")
+    if values["terminated"] not in ("True", "False"):
+        raise ValueError(f"step report terminated {values['terminated']!r}, expected 'True' or "
+                         f"'False'")
+    return previous, reward, values["terminated"] == "True"

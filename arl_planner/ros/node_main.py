@@ -25,8 +25,19 @@ def own_context(domain_id: int | None) -> Context:
     return context
 
 
-def _spin(_node: Node, executor: Executor) -> None:
-    executor.spin()
+def _spin(node: Node, executor: Executor) -> None:
+    # rclpy re-raises a callback's exception out of spin, which would end the node: one bad
+    # message must not stop the stack, so it is logged (at most once a second) and dropped.
+    while rclpy.ok(context=executor.context):
+        try:
+            executor.spin_once(timeout_sec=0.5)
+        except ExternalShutdownException:
+            raise
+        except Exception as exc:  # any callback failure, by design
+            if not rclpy.ok(context=executor.context):
+                raise
+            node.get_logger().error(f"a callback raised {exc!r}; dropped, the node goes on",
+                                    throttle_duration_sec=1.0)
 
 
 def run_node(name: str, make: Callable[[], Node], args: list[str] | None = None,
@@ -39,7 +50,8 @@ def run_node(name: str, make: Callable[[], Node], args: list[str] | None = None,
         args: ROS arguments.
         spin: How to spin it on its executor, one ``SingleThreadedExecutor`` for the node's
             lifetime (``rclpy.spin_once(node)`` adds and removes the node each call, so its
-            wait set is rebuilt every time); default ``executor.spin()``.
+            wait set is rebuilt every time); default: spin until shutdown, logging
+            and dropping an exception a callback raises instead of ending the node.
         ros_signals: Whether rclpy handles SIGINT and SIGTERM (shutting the context down);
             False for a node that installed its own handlers.
 

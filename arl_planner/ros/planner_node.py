@@ -290,8 +290,11 @@ class Planner(LifecycleNode):
     def _on_step(self, msg: DiagnosticArray) -> None:
         if not self.active:
             return
-        self._learn(self.collector.step(ros_io.from_time(msg.header.stamp),
-                                        ros_io.diagnostic_values(msg)))
+        try:
+            self._learn(self.collector.step(ros_io.from_time(msg.header.stamp),
+                                            ros_io.diagnostic_values(msg)))
+        except ValueError as exc:  # one bad report loses its transition, nothing else
+            self.get_logger().warning(f"dropped a step report: {exc}", throttle_duration_sec=1.0)
 
     def _learn(self, transition: object) -> None:
         if transition is not None and self.learner is not None:

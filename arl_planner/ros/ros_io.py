@@ -92,7 +92,15 @@ def to_time(stamp_ns: int) -> Time:
 
 
 def from_time(stamp: Time) -> int:
-    """Nanoseconds of a builtin_interfaces/Time."""
+    """Nanoseconds of a builtin_interfaces/Time.
+
+    Raises:
+        ValueError: For a stamp before 0 or with nanosec outside [0, 1e9) (the stack's stamps
+            are sim time from 0 on), naming it.
+    """
+    if stamp.sec < 0 or not 0 <= stamp.nanosec < 1_000_000_000:
+        raise ValueError(f"stamp sec={stamp.sec} nanosec={stamp.nanosec} is invalid, expected "
+                         f"sec >= 0 and nanosec in [0, 1e9)")
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 

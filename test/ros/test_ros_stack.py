@@ -219,6 +219,33 @@ def test_garbage_inputs_give_safe_commands_and_the_planner_survives(probe, child
     log = children.log("planner")
     assert "non-finite" in log and "shape" in log and "missing ['centerline']" in log, log
 
+    # A whole frame stamped before 0 (its parts are dropped, nothing to answer) and step
+    # reports with a NaN, an overflowing, a non-numeric reward or a missing key: the planner
+    # says why, goes on, and answers the next good frame.
+    from dataclasses import replace
+
+    from rclpy.serialization import deserialize_message
+
+    msgs = _frame_messages(4_500_000_000)
+    paths = {k: deserialize_message(getattr(msgs, k), PathMsg)
+             for k in ("centerline", "checkpoints")}
+    msgs = replace(msgs, **paths)
+    for key in FRAME_TOPICS:
+        getattr(msgs, key).header.stamp.sec = -5
+        pubs[key].publish(getattr(msgs, key))
+    steps = probe.publisher("episode_step", DiagnosticArray)
+    probe.wait_for(lambda: steps.get_subscription_count() > 0, "the planner's step subscription",
+                   10)
+    for values in ({"previous_stamp_ns": "1", "reward": "nan", "terminated": "False"},
+                   {"previous_stamp_ns": "1", "reward": "1e39", "terminated": "False"},
+                   {"previous_stamp_ns": "1", "reward": "abc", "terminated": "False"},
+                   {"reward": "1.0"}):
+        steps.publish(ros_io.diagnostic_array("episode_step", values, 4_600_000_000))
+    probe.wait_for(lambda: "dropped a step report" in children.log("planner")
+                   and "sec=-5" in children.log("planner"), "the planner to say why", 10)
+    assert np.all(np.abs(send(5_000_000_000)) <= 1.0)
+    assert planner.poll() is None, children.log("planner")
+
 
 def test_planner_lifecycle_answers_frames_only_when_active(probe, children, checkpoint) -> None:
     from lifecycle_msgs.msg import Transition

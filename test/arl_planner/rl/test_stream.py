@@ -75,3 +75,25 @@ def test_topics_config_is_validated() -> None:
             "depth": 0}}}, "services": {}}, "t.yaml")
     with pytest.raises(ConfigError, match="missing"):
         parse_topics({"topics": {}, "services": {}}, "t.yaml")
+
+
+@pytest.mark.parametrize(("values", "message"), [
+    ({"previous_stamp_ns": "1", "reward": "nan", "terminated": "False"},
+     "reward 'nan' is not a finite float32"),
+    ({"previous_stamp_ns": "1", "reward": "1e39", "terminated": "False"},
+     "reward '1e39' is not a finite float32"),
+    ({"previous_stamp_ns": "1", "reward": "abc", "terminated": "False"},
+     "reward 'abc': expected an int and a number"),
+    ({"previous_stamp_ns": "1", "reward": "1.0"}, r"lacks \['terminated'\]"),
+    ({"previous_stamp_ns": "1", "reward": "1.0", "terminated": "yes"},
+     "terminated 'yes', expected 'True' or 'False'"),
+])
+def test_a_bad_step_report_is_refused_and_not_kept(values, message):
+    collector = TransitionCollector()
+    collector.observation(1, np.zeros(3, np.float32), np.zeros(2))
+    with pytest.raises(ValueError, match=message):
+        collector.step(2, values)
+    # The next good report still links.
+    collector.observation(2, np.ones(3, np.float32), np.zeros(2))
+    good = collector.step(2, {"previous_stamp_ns": "1", "reward": "0.5", "terminated": "False"})
+    assert good is not None and good.reward == 0.5
