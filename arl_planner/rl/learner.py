@@ -4,6 +4,7 @@ sessions in a background thread, whose actor replaces the driving one atomically
 from __future__ import annotations
 
 import copy
+import math
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -14,7 +15,7 @@ from arl_planner.rl.checkpoint import PolicyInfo
 from arl_planner.rl.networks import Actor
 from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.stream import Transition
-from arl_planner.rl.td3 import TD3
+from arl_planner.rl.td3 import NETWORK_FILES, TD3
 
 
 class OnlineLearner:
@@ -81,10 +82,42 @@ class OnlineLearner:
         return True, (f"started {updates} updates on {len(self.buffer)} transitions "
                       f"(policy version {self.version})")
 
+    def _agent_state(self) -> dict:
+        agent = self.agent
+        return copy.deepcopy({
+            "networks": {n: getattr(agent, n).state_dict() for n in NETWORK_FILES},
+            "optimizers": {n: getattr(agent, f"{n}_optimizer").state_dict()
+                           for n in ("actor", "critic")},
+            "total_it": agent.total_it})
+
+    def _restore(self, state: dict) -> None:
+        agent = self.agent
+        for name, weights in state["networks"].items():
+            getattr(agent, name).load_state_dict(weights)
+        for name, optimizer in state["optimizers"].items():
+            getattr(agent, f"{name}_optimizer").load_state_dict(optimizer)
+        agent.total_it = state["total_it"]
+
+    def _diverged(self, stats: dict[str, float]) -> str | None:
+        bad = {k: v for k, v in stats.items() if not math.isfinite(v)}
+        if bad:
+            return f"non-finite {bad}"
+        for name in NETWORK_FILES:
+            if not all(bool(torch.isfinite(p).all()) for p in getattr(self.agent, name)
+                       .parameters()):
+                return f"non-finite {name} weights"
+        return None
+
     def _run(self, updates: int, save_dir: Path | None,
              on_done: Callable[[str], None] | None) -> None:
+        before = self._agent_state()
         try:
             stats = self.agent.train(self, updates)
+            diverged = self._diverged(stats)
+            if diverged is not None:  # a poisoned buffer must not replace a working policy
+                self._restore(before)
+                raise ValueError(f"the session diverged ({diverged}); rolled back to policy "
+                                 f"version {self.version}, nothing swapped in or saved")
             self.actor = self._snapshot()  # one attribute store: the swap is atomic
             self.version += 1
             self.updates_done += updates

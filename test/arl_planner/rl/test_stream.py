@@ -4,6 +4,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 
 from arl_planner.contract.config import ConfigError
 from arl_planner.contract.topics import default_topics, parse_topics
@@ -97,3 +98,25 @@ def test_a_bad_step_report_is_refused_and_not_kept(values, message):
     collector.observation(2, np.ones(3, np.float32), np.zeros(2))
     good = collector.step(2, {"previous_stamp_ns": "1", "reward": "0.5", "terminated": "False"})
     assert good is not None and good.reward == 0.5
+
+
+def test_a_session_that_diverges_is_rolled_back_and_not_saved(tmp_path) -> None:
+    torch.manual_seed(0)
+    agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
+    info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
+                      observation_layout_hash="h", train_avg_reward=1.0, steps_trained=5,
+                      total_it=0, metadata={})
+    learner = OnlineLearner(agent, info, capacity=100, min_transitions=0)
+    rng = np.random.default_rng(0)
+    for _ in range(10):  # finite float32 rewards whose squares overflow the critic loss
+        learner.add(Transition(rng.random(4), rng.uniform(-1, 1, 2), rng.random(4), 1e30, False))
+    weights = [p.detach().clone() for p in agent.critic.parameters()]
+    old = learner.actor
+    assert learner.start(5, save_dir=tmp_path / "saved")[0]
+    deadline = time.monotonic() + 30
+    while learner.training and time.monotonic() < deadline:
+        time.sleep(0.01)  # a thread has no event to wait on here; bounded poll
+    assert learner.state == "failed" and "diverged" in learner.last_message, learner.last_message
+    assert learner.version == 0 and learner.actor is old and agent.total_it == 0
+    assert all(torch.equal(p, q) for p, q in zip(agent.critic.parameters(), weights, strict=True))
+    assert not (tmp_path / "saved").exists()
