@@ -55,6 +55,17 @@ def _int_range(text: str, lo: int, hi: int, read_only: bool = False) -> Paramete
 NODE_NAME = "arl_planner"
 
 
+def _check_save_dir(save_dir: str) -> None:
+    """Refuse a save directory that is empty or inside the installed package (the shipped
+    default policy among it): sessions must never overwrite what the stack ships."""
+    package = Path(__file__).resolve().parents[1]
+    target = Path(save_dir).resolve()
+    if not save_dir or target == package or package in target.parents:
+        raise ConfigError(f"save_dir {save_dir!r} is inside the installed package {package}, "
+                          f"expected a directory of its own (default runs/planner)"
+                          if save_dir else "save_dir is empty, expected a directory")
+
+
 class Planner(LifecycleNode):
     """The TD3 planner, a lifecycle node (see docs/architecture.md, "ROS nodes"): configure
     loads the policy, activate starts answering frames; ``autostart`` does both at start."""
@@ -74,10 +85,13 @@ class Planner(LifecycleNode):
         self.declare_parameter("watchdog_timeout", 0.5, ParameterDescriptor(
             description="no complete frame for this long [s]: publish the safe command",
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
+        # Read-only: set where the node is started, not by anyone on the domain (a remote
+        # save_dir would write checkpoints anywhere the process may write).
         self.declare_parameter("save_after_retrain", False, ParameterDescriptor(
-            description="save a checkpoint to save_dir after each session"))
-        self.declare_parameter("save_dir", "", ParameterDescriptor(
-            description="checkpoint directory written after sessions"))
+            description="save a checkpoint to save_dir after each session", read_only=True))
+        self.declare_parameter("save_dir", "runs/planner", ParameterDescriptor(
+            description="checkpoint directory written after sessions (never inside the "
+                        "installed package)", read_only=True))
         self.declare_parameter("publish_observation", False, ParameterDescriptor(
             description="debug: publish each observation on /arl/planner/observation",
             read_only=True))
@@ -121,6 +135,7 @@ class Planner(LifecycleNode):
         return super().on_configure(state)
 
     def _configure(self) -> None:
+        _check_save_dir(self.get_parameter("save_dir").value)
         self.no_learning = ""
         self.learner, self.refusal = self._load(self.get_parameter("policy").value)
         self.assembler = FrameAssembler(FRAME_TOPICS)
@@ -328,7 +343,7 @@ class Planner(LifecycleNode):
         if self.learner is None:
             response.success, response.message = False, self.refusal or self.no_learning
             return response
-        save = Path(self.get_parameter("save_dir").value or "runs/planner") \
+        save = Path(self.get_parameter("save_dir").value) \
             if self.get_parameter("save_after_retrain").value else None
         response.success, response.message = self.learner.start(
             self.get_parameter("retrain.updates").value, save_dir=save,

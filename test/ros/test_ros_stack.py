@@ -366,6 +366,15 @@ def test_bridge_refuses_a_bad_parameter_at_start(children) -> None:
     assert "mode 'sideways', expected one of ('lockstep', 'realtime')" in children.log("bridge")
 
 
+def test_planner_refuses_to_save_into_the_package(children, checkpoint) -> None:
+    from arl_planner.rl.policy import DEFAULT_POLICY
+
+    planner = children.start("planner", PLANNER, policy=checkpoint,
+                             save_dir=str(DEFAULT_POLICY))
+    assert planner.wait(30) == 2
+    assert "is inside the installed package" in children.log("planner"), children.log("planner")
+
+
 def test_planner_refuses_a_policy_of_another_layout(probe, children, tmp_path) -> None:
     from arl_planner.rl.td3 import TD3, TD3Config
 
