@@ -19,6 +19,14 @@ SAFE_COMMAND = np.array(outcomes.SAFE_COMMAND)
 """Straight wheels, full brake: what replaces a missing, stale or unusable command."""
 
 
+def _preview(array: np.ndarray, shown: int = 4) -> str:
+    # A log line stays short whatever arrives: a 100 000-axis Joy is named, not printed.
+    if array.size <= 2 * shown:
+        return str(array.tolist())
+    head = ", ".join(str(v) for v in array[:shown].tolist())
+    return f"[{head}, ...] ({array.size} values)"
+
+
 def sanitize_command(axes: Any) -> tuple[np.ndarray, str | None]:
     """Return the command to apply for received ``axes`` and why it differs (None if it does not).
 
@@ -27,8 +35,8 @@ def sanitize_command(axes: Any) -> tuple[np.ndarray, str | None]:
     """
     array = np.asarray(axes, dtype=float).reshape(-1)
     if array.shape != (2,):
-        return SAFE_COMMAND.copy(), (f"command {array.tolist()} has {array.size} axes, expected "
-                                     "2 ([steering, throttle]); applied the safe stop")
+        return SAFE_COMMAND.copy(), (f"command {_preview(array)} has {array.size} axes, "
+                                     "expected 2 ([steering, throttle]); applied the safe stop")
     if not np.isfinite(array).all():
         return SAFE_COMMAND.copy(), (f"command {array.tolist()} is not finite, expected values "
                                      "in [-1, 1]; applied the safe stop")
