@@ -79,9 +79,13 @@ class Stepper:
         self.frame = self.reset()
 
     def reset(self) -> Frame:
-        """Start the next episode (the sim clock moves one step past the previous one)."""
+        """Start the next episode (the sim clock moves one step past the previous one). An
+        episode cut short by a reset keeps its number, without an outcome; the next one gets
+        the next number."""
         if self.env.world is not None:
             self._offset_ns = self.frame.stamp_ns + self.dt_ns
+            if not self.done:
+                self.episodes += 1
         self.env.reset(seed=self.seed if self._first else None)
         self._first = False
         self.episode_reward = 0.0

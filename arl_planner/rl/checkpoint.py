@@ -45,8 +45,9 @@ _POLICY_FIELDS: dict[str, tuple[type, Callable[[Any], bool], str]] = {
 }
 _POLICY_KEYS = ("format_version", "config", "optim_steps", "metadata", *_POLICY_FIELDS)
 
-class CheckpointError(Exception):
-    """A checkpoint directory is missing a file or holds inconsistent or invalid contents."""
+class CheckpointError(ValueError):
+    """A checkpoint directory is missing a file or holds inconsistent or invalid contents (bad
+    input, like any ValueError: the CLI says why without a traceback)."""
 
 
 @dataclass(frozen=True)

@@ -46,3 +46,13 @@ def test_a_huge_command_is_named_not_printed() -> None:
     np.testing.assert_array_equal(cmd, SAFE_COMMAND)
     assert why.startswith("command [0.0, 1.0, 2.0, 3.0, ...] (100000 values) has 100000 axes")
     assert len(why) < 200
+
+
+def test_a_reset_mid_episode_starts_the_next_episode_number() -> None:
+    stepper = Stepper("straight", 4)
+    assert stepper.step(np.array([0.0, 0.5])).step["episode"] == 0
+    stepper.reset()  # ~/reset: the cut episode keeps 0, without an outcome
+    assert stepper.step(np.array([0.0, 0.5])).step["episode"] == 1
+    stepper.reset()
+    stepper.reset()  # a reset before any step still numbers a new episode
+    assert stepper.step(np.array([0.0, 0.5])).step["episode"] == 3

@@ -93,6 +93,15 @@ def test_cli_eval_writes_json_and_plot(run, tmp_path, capsys):
     assert "success" in capsys.readouterr().out
 
 
+def test_cli_reports_a_bad_checkpoint_without_a_traceback(tmp_path, capsys):
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "policy.json").write_text("{not json")
+    (tmp_path / "bad" / "actor.safetensors").write_bytes(b"")
+    assert main(["eval", "--policy", str(tmp_path / "bad"), "--static", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "is not valid JSON" in err and "Traceback" not in err, err
+
+
 def test_cli_reports_bad_input(tmp_path, capsys):
     assert main(["eval", "--policy", str(tmp_path / "nope")]) == 2
     assert "no checkpoint directory" in capsys.readouterr().err
