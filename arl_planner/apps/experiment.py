@@ -78,17 +78,16 @@ class _RunLog:
         self.directory.mkdir(parents=True, exist_ok=True)
         episodes, evals = self.directory / "progress.csv", self.directory / "evaluations.csv"
         done = self.resumed.total_steps if self.resumed else 0
-        if self.resumed and episodes.is_file() and evals.is_file():
+        append = bool(self.resumed) and episodes.is_file() and evals.is_file()
+        if append:
             count = len(self.resumed.episode_rewards)
             _keep_rows(episodes, lambda row: int(row[0]) < count)
             _keep_rows(evals, lambda row: int(row[0]) <= done)
-            self.episodes_file, self.evals_file = episodes.open("a", newline=""), evals.open(
-                "a", newline="")
-            self.episodes, self.evals = csv.writer(self.episodes_file), csv.writer(self.evals_file)
-        else:
-            self.episodes_file, self.evals_file = episodes.open("w", newline=""), evals.open(
-                "w", newline="")
-            self.episodes, self.evals = csv.writer(self.episodes_file), csv.writer(self.evals_file)
+        mode = "a" if append else "w"
+        self.episodes_file = episodes.open(mode, newline="")
+        self.evals_file = evals.open(mode, newline="")
+        self.episodes, self.evals = csv.writer(self.episodes_file), csv.writer(self.evals_file)
+        if not append:
             self.episodes.writerow(["episode", "total_steps", "steps", "reward", "outcome",
                                     "route_completion", "critic_loss", "actor_loss", "wall_s",
                                     "scenario"])
