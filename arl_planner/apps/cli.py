@@ -79,12 +79,26 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _seed_counts(text: str) -> int | dict[str, int]:
+    """``--seeds``: ``N`` or ``m1=2,m2=1,...``."""
+    try:
+        if "=" not in text:
+            return int(text)
+        pairs = [item.split("=", 1) for item in text.split(",")]
+        return {model.strip(): int(count) for model, count in pairs}
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a seed count: expected N or model=N,... (e.g. m1=2,m2=1)"
+        ) from None
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     """Train, evaluate and tabulate the paper's four models."""
     from arl_planner.apps.reproduce import reproduce
 
-    table = reproduce(args.runs, budget=args.budget, seeds=args.seeds, models=args.models,
-                      episodes=args.episodes, threads=args.threads, train_only=args.train_only)
+    table = reproduce(args.runs, budget=args.budget, recipe=args.recipe, seeds=args.seeds,
+                      models=args.models, episodes=args.episodes, threads=args.threads,
+                      train_only=args.train_only)
     if table:
         print(json.dumps({name: {s: round(r["success"], 3) for s, r in row.items()}
                           for name, row in table["rows"].items()}))
@@ -228,7 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
     repro.add_argument("--budget", choices=["quarter", "full"], default="quarter",
                        help="quarter: 250k/500k steps (M1, M3 / M2, M4); full: the paper's "
                             "1e6/2e6")
-    repro.add_argument("--seeds", type=int, default=2, help="training seeds per model")
+    repro.add_argument("--recipe", choices=["paper", "ours"], default="paper",
+                       help="paper: the authors' recipe; ours: each model with the default "
+                            "policy's training changes (models/default.yaml)")
+    repro.add_argument("--seeds", type=_seed_counts, default=2,
+                       help="training seeds per model: N, or per model as m1=2,m2=1,...")
     repro.add_argument("--models", nargs="+", default=["m1", "m2", "m3", "m4"],
                        choices=["m1", "m2", "m3", "m4"])
     repro.add_argument("--episodes", type=int, default=200, help="held-out maps per scenario")

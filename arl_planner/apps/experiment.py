@@ -163,6 +163,19 @@ def _model_json(model: ModelConfig) -> dict:
     return json.loads(json.dumps(asdict(model)))  # tuples as lists, as read back from JSON
 
 
+NAMING_FIELDS = ("name", "description")
+"""Model fields that do not shape training: a run matches a model whatever these say."""
+
+
+def _same_training(saved: object, model: ModelConfig) -> bool:
+    """Whether a run's stored model config trains exactly as ``model`` (names aside)."""
+    if not isinstance(saved, dict):
+        return False
+    want = _model_json(model)
+    return ({k: v for k, v in saved.items() if k not in NAMING_FIELDS}
+            == {k: v for k, v in want.items() if k not in NAMING_FIELDS})
+
+
 def _resume_state(out: Path) -> Path | None:
     # resume/, or resume.old/ when a save was cut between its two renames.
     for name in (RESUME_DIR, f"{RESUME_DIR}.old"):
@@ -189,7 +202,7 @@ def _save_resume_state(out: Path, agent: TD3, buffer: ReplayBuffer, state: dict,
 def _load_resume_state(directory: Path, model: ModelConfig,
                        layout_hash: str) -> tuple[TD3, ReplayBuffer, dict]:
     state = json.loads((directory / "state.json").read_text())
-    if not isinstance(state, dict) or state.get("model") != _model_json(model):
+    if not isinstance(state, dict) or not _same_training(state.get("model"), model):
         saved = state.get("model") if isinstance(state, dict) else state
         raise ValueError(f"{directory.parent} holds an unfinished run of another model "
                          f"configuration ({saved}), not of {_model_json(model)}; train into "
@@ -203,9 +216,9 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
                 checkpoint_every_s: float = 300.0) -> dict:
     """Train ``model`` offline and write its run directory; return the summary.
 
-    A run directory that holds an unfinished run of the same model (its ``resume/`` state)
-    continues from its last checkpoint exactly; one that holds its finished run returns its
-    summary.
+    A run directory that holds an unfinished run of the same training configuration (its
+    ``resume/`` state; the model's name and description aside) continues from its last
+    checkpoint exactly; one that holds its finished run returns its summary.
 
     Args:
         model: The model variant (steps, lateral reward, TD3 settings, schedule).
@@ -231,7 +244,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
     summary_file = out / "summary.json"
     if saved is None and summary_file.is_file():
         summary = json.loads(summary_file.read_text())
-        if summary.get("model_config") != _model_json(model):
+        if not _same_training(summary.get("model_config"), model):
             raise ValueError(f"{out} holds a finished run of another model configuration "
                              f"({summary.get('model_config')}); train into another --out "
                              f"directory")

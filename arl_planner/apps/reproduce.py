@@ -6,10 +6,15 @@ statically and adaptively on S1-S5 and the two reference drivers once, then writ
 paired tests and figures. Every step keeps its result in the runs directory and is skipped
 when it is already there, so the command resumes where it stopped::
 
-    <runs>/<budget>/<model>-seed<k>/          arl train's run directory
-    <runs>/<budget>/eval/<model>-seed<k>-<mode>.json
-    <runs>/<budget>/eval/<expert|baseline>.json
-    <runs>/<budget>/results/                  results.md, results.json, *.png
+    <runs>/<recipe>-<budget>/<model>-seed<k>/     arl train's run directory
+    <runs>/<recipe>-<budget>/eval/<model>-seed<k>-<mode>.json
+    <runs>/<recipe>-<budget>/eval/<expert|baseline>.json
+    <runs>/<recipe>-<budget>/results/             results.md, results.json, *.png
+
+Two recipes: ``paper`` trains each model as ``msg_configs/models/m<k>.yaml`` says (the
+authors' hyper-parameters and -50 penalties); ``ours`` gives each model the training changes
+of the default policy (``models/default.yaml``: its scenario overrides, evaluation period and
+TD3 settings) and keeps what tells the four apart (steps, lateral reward, static or adaptive).
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ from arl_planner.bag.plots import pyplot
 BUDGETS = {"quarter": 4, "full": 1}
 """Budget name -> divisor of each model's steps (the paper's 1e6 and 2e6)."""
 MODELS = ("m1", "m2", "m3", "m4")
+RECIPES = ("paper", "ours")
+OURS_FIELDS = ("scenario_overrides", "eval_freq", "td3")
+"""The fields the ``ours`` recipe takes from the default policy's model file."""
 SCENARIOS = ("s1", "s2", "s3", "s4", "s5")
 MODES = ("static", "adaptive")
 CHECKPOINT = "last"
@@ -51,12 +59,40 @@ COMPARISONS = (("m1", "static", "m1", "adaptive"), ("m2", "static", "m2", "adapt
 """Paired comparisons (A, then B): adaptation, training length, and the lateral reward."""
 
 
-def run_model(model: str, seed: int, budget: str) -> ModelConfig:
-    """The model config of one run: the model's steps divided by the budget's, this seed."""
+def run_model(model: str, seed: int, budget: str, recipe: str = "paper") -> ModelConfig:
+    """The model config of one run: the model's steps divided by the budget's, this seed,
+    with the ``ours`` recipe's training changes when asked."""
     if budget not in BUDGETS:
         raise ValueError(f"budget {budget!r} is unknown, expected one of {list(BUDGETS)}")
+    if recipe not in RECIPES:
+        raise ValueError(f"recipe {recipe!r} is unknown, expected one of {list(RECIPES)}")
     base = load_model(model)
-    return load_model(model, {"steps": base.steps // BUDGETS[budget], "seed": seed})
+    overrides: dict[str, Any] = {"steps": base.steps // BUDGETS[budget], "seed": seed}
+    if recipe == "ours":
+        default = load_model("default")
+        overrides |= {name: getattr(default, name) for name in OURS_FIELDS}
+    return load_model(model, overrides)
+
+
+def seeds_per_model(seeds: int | dict[str, int], models: Iterable[str]) -> dict[str, int]:
+    """Training seeds of each model: one count for all, or a count per model.
+
+    Raises:
+        ValueError: for a count below 1 or a model that is not among ``models``.
+    """
+    models = list(models)
+    counts = dict.fromkeys(models, seeds) if isinstance(seeds, int) else dict(seeds)
+    unknown = set(counts) - set(models)
+    if unknown:
+        raise ValueError(f"seeds given for {sorted(unknown)}, which are not among the models "
+                         f"{models}")
+    for model, count in counts.items():
+        if not isinstance(count, int) or count <= 0:
+            raise ValueError(f"seeds of {model} must be a positive integer, got {count!r}")
+    missing = set(models) - set(counts)
+    if missing:
+        raise ValueError(f"no seed count for {sorted(missing)}; give one for every model")
+    return {m: counts[m] for m in models}
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -156,10 +192,11 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f}"
 
 
-def format_markdown(table: dict[str, Any], budget: str, episodes: int) -> str:
+def format_markdown(table: dict[str, Any], budget: str, recipe: str, episodes: int) -> str:
     """``results.md``: the paper's success rates beside ours, the full table, the tests."""
     rows, lines = table["rows"], []
-    lines += [f"Budget: {budget} (steps ÷ {BUDGETS[budget]}); {episodes} held-out maps per "
+    lines += [f"Recipe: {recipe}. Budget: {budget} (steps ÷ {BUDGETS[budget]}); {episodes} "
+              "held-out maps per "
               f"scenario; the final policy of each run (`{CHECKPOINT}/`).", "",
               "## Success rate (%): the paper beside ours", "",
               "| model | mode | " + " | ".join(f"{s.upper()} paper | {s.upper()} ours"
@@ -242,28 +279,32 @@ def plot_learning_curves(run_dirs: dict[str, Path], path: Path) -> Path:
     return path
 
 
-def reproduce(runs: Path, *, budget: str = "quarter", seeds: int = 2,
-              models: Iterable[str] = MODELS, episodes: int = 200, threads: int | None = None,
-              train_only: bool = False,
+def reproduce(runs: Path, *, budget: str = "quarter", recipe: str = "paper",
+              seeds: int | dict[str, int] = 2, models: Iterable[str] = MODELS,
+              episodes: int = 200, threads: int | None = None, train_only: bool = False,
               log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> dict:
     """Train what is missing, evaluate what is missing, write the results; return the table.
 
+    Args:
+        seeds: Training seeds per model (0..n-1): one count for all, or a count per model.
+
     Raises:
-        ValueError: for an unknown budget or model, or non-positive seeds or episodes.
+        ValueError: for an unknown budget, recipe or model, or non-positive seeds or episodes.
     """
-    if seeds <= 0 or episodes <= 0:
-        raise ValueError(f"seeds and episodes must be positive, got {seeds} and {episodes}")
+    if episodes <= 0:
+        raise ValueError(f"episodes must be positive, got {episodes}")
     models = list(models)
-    root = runs / budget
+    counts = seeds_per_model(seeds, models)
+    root = runs / f"{recipe}-{budget}"
     run_dirs: dict[str, Path] = {}
     for model in models:
-        for seed in range(seeds):
-            config = run_model(model, seed, budget)
+        for seed in range(counts[model]):
+            config = run_model(model, seed, budget, recipe)
             name = f"{model}-seed{seed}"
             run_dirs[name] = root / name
             log(f"train {name}: {config.steps} steps -> {run_dirs[name]}")
             train_model(config, run_dirs[name], threads=threads,
-                        command=["arl", "reproduce", "--budget", budget])
+                        command=["arl", "reproduce", "--budget", budget, "--recipe", recipe])
     if train_only:
         return {}
     results = root / "results"
@@ -272,7 +313,7 @@ def reproduce(runs: Path, *, budget: str = "quarter", seeds: int = 2,
     for model in models:
         for mode in MODES:
             table_runs[model, mode] = []
-            for seed in range(seeds):
+            for seed in range(counts[model]):
                 name = f"{model}-seed{seed}"
                 log(f"evaluate {name} {mode} on {episodes} maps per scenario")
                 table_runs[model, mode].append(_cached(
@@ -286,9 +327,9 @@ def reproduce(runs: Path, *, budget: str = "quarter", seeds: int = 2,
         references[driver] = _cached(root / "eval" / f"{driver}.json", lambda d=driver: evaluate(
             d, list(SCENARIOS), episodes, progress=False))
     table = summarise_table(table_runs, references)
-    _write_json(results / "results.json", {"budget": budget, "episodes": episodes,
-                                           "seeds": seeds, **table})
-    (results / "results.md").write_text(format_markdown(table, budget, episodes))
+    _write_json(results / "results.json", {"budget": budget, "recipe": recipe,
+                                           "episodes": episodes, "seeds": counts, **table})
+    (results / "results.md").write_text(format_markdown(table, budget, recipe, episodes))
     plot_success(table, results / "success.png")
     plot_learning_curves(run_dirs, results / "learning_curves.png")
     log(f"results in {results}")

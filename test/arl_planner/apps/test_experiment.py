@@ -60,6 +60,15 @@ def test_resume_continues_the_step_count(run, tmp_path):
         train_model(longer, tmp_path / "again", resume=tmp_path / "resumed" / "last")
 
 
+def test_a_finished_run_answers_for_its_configuration_whatever_its_name(run):
+    root, _, summary = run
+    renamed = load_model(root / "tiny.yaml", {"name": "m4", "description": "another name"})
+    assert train_model(renamed, root / "out") == summary  # nothing trained again
+    other = load_model(root / "tiny.yaml", {"lateral_reward": False})
+    with pytest.raises(ValueError, match="holds a finished run of another model configuration"):
+        train_model(other, root / "out")
+
+
 def test_static_and_adaptive_evaluation(run):
     root, _, _ = run
     static = evaluate(root / "out" / "last", ["straight"], 2, adaptive=False, progress=False)

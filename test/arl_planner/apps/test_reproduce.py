@@ -2,11 +2,13 @@
 tables and figures, and on a second call redoes nothing; the paired test is exact."""
 
 import json
+from dataclasses import asdict
 
 import pytest
 
 from arl_planner.apps import reproduce as repro
 from arl_planner.apps.cli import main
+from arl_planner.apps.experiment import _same_training
 
 
 @pytest.mark.parametrize(("a", "b", "want"), [
@@ -28,15 +30,48 @@ def test_run_models_divide_the_paper_budget():
     assert repro.run_model("m3", 0, "full").scenario == ("s1", "s2", "s3", "s4", "s5")
     with pytest.raises(ValueError, match="budget 'half' is unknown"):
         repro.run_model("m1", 0, "half")
+    with pytest.raises(ValueError, match="recipe 'mine' is unknown"):
+        repro.run_model("m1", 0, "quarter", "mine")
+
+
+def test_our_recipe_takes_the_default_policys_training_changes_and_keeps_each_models_own():
+    default = repro.load_model("default")
+    for model in repro.MODELS:
+        paper, ours = (repro.run_model(model, 1, "quarter", r) for r in repro.RECIPES)
+        assert (ours.scenario_overrides, ours.td3, ours.eval_freq) == (
+            default.scenario_overrides, default.td3, default.eval_freq)
+        assert "reward" not in paper.scenario_overrides  # the authors' -50 penalties
+        for kept in ("name", "steps", "seed", "training", "lateral_reward", "scenario"):
+            assert getattr(ours, kept) == getattr(paper, kept), (model, kept)
+    # The default policy's run is M4 of our recipe at the quarter budget, names aside.
+    saved = json.loads(json.dumps(asdict(default)))  # as a run directory stores it
+    assert _same_training(saved, repro.run_model("m4", 0, "quarter", "ours"))
+
+
+def test_seed_counts_per_model():
+    assert repro.seeds_per_model(2, ["m1", "m4"]) == {"m1": 2, "m4": 2}
+    assert repro.seeds_per_model({"m4": 2, "m1": 1}, ["m1", "m4"]) == {"m1": 1, "m4": 2}
+    with pytest.raises(ValueError, match=r"not among the models"):
+        repro.seeds_per_model({"m1": 1, "m9": 1}, ["m1"])
+    with pytest.raises(ValueError, match=r"no seed count for \['m4'\]"):
+        repro.seeds_per_model({"m1": 1}, ["m1", "m4"])
+    with pytest.raises(ValueError, match="seeds of m1 must be a positive integer, got 0"):
+        repro.seeds_per_model(0, ["m1"])
+
+
+def test_cli_reads_seed_counts(capsys):
+    with pytest.raises(SystemExit):
+        main(["reproduce", "--seeds", "m1=two"])
+    assert "'m1=two' is not a seed count" in capsys.readouterr().err
 
 
 def test_reproduce_end_to_end_and_resumes(tmp_path, monkeypatch, capsys):
     # 1e6 / 4000 = 250 steps for M1: the whole pipeline in about a minute.
     monkeypatch.setattr(repro, "BUDGETS", {"quarter": 4000, "full": 1})
-    args = ["reproduce", "--runs", str(tmp_path), "--seeds", "1", "--models", "m1", "m3",
-            "--episodes", "2", "--threads", "1"]
+    args = ["reproduce", "--runs", str(tmp_path), "--seeds", "m1=1,m3=1", "--models", "m1",
+            "m3", "--episodes", "2", "--threads", "1"]
     assert main(args) == 0
-    root = tmp_path / "quarter"
+    root = tmp_path / "paper-quarter"
     results = root / "results"
     for name in ("results.md", "results.json", "success.png", "learning_curves.png"):
         assert (results / name).is_file(), name
@@ -51,6 +86,7 @@ def test_reproduce_end_to_end_and_resumes(tmp_path, monkeypatch, capsys):
     assert report["adaptive"] is True and len(report["scenarios"]["s4"]["records"]) == 2
     markdown = (results / "results.md").read_text()
     assert "| m1 | static | 60 |" in markdown and "| expert | reference |" in markdown
+    assert markdown.startswith("Recipe: paper. Budget: quarter")
     summary = json.loads((root / "m1-seed0" / "summary.json").read_text())
     assert summary["steps_trained"] == 250
     # Again: everything is there, so nothing is trained or evaluated.
