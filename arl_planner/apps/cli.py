@@ -105,6 +105,19 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shift(args: argparse.Namespace) -> int:
+    """Train on one scenario, deploy on another, with and without the adaptive module."""
+    from arl_planner.apps.shift import shift_experiment
+
+    result = shift_experiment(args.runs, policy=args.policy, model=args.model,
+                              recipe=args.recipe, budget=args.budget, train=args.train,
+                              deploy=args.deploy, seeds=args.seeds, episodes=args.episodes,
+                              window=args.window, threads=args.threads)
+    print(json.dumps({mode: arm["success"] for mode, arm in result["arms"].items()}
+                     | {"test": result["test"]}))
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     """Evaluate a policy on scenarios over held-out maps."""
     from arl_planner.apps.evaluation import evaluate, format_table, plot_report
@@ -255,6 +268,22 @@ def build_parser() -> argparse.ArgumentParser:
     repro.add_argument("--threads", type=int, help="torch threads")
     repro.add_argument("--train-only", action="store_true", help="stop after training")
     repro.set_defaults(func=_reproduce)
+
+    shift = sub.add_parser("shift", help="adaptation under shift: train on one scenario, "
+                           "deploy on another with and without the adaptive module")
+    shift.add_argument("--policy", help="checkpoint to deploy (default: train --model first)")
+    shift.add_argument("--model", default="m3", choices=["m1", "m2", "m3", "m4"])
+    shift.add_argument("--recipe", choices=["paper", "ours"], default="ours")
+    shift.add_argument("--budget", choices=["quarter", "full"], default="quarter")
+    shift.add_argument("--train", default="s1", help="scenario trained on")
+    shift.add_argument("--deploy", default="s2", help="scenario deployed on")
+    shift.add_argument("--seeds", type=int, default=2, help="deployment seeds (traffic)")
+    shift.add_argument("--episodes", type=int, default=300, help="consecutive episodes")
+    shift.add_argument("--window", type=int, default=50, help="rolling success window")
+    shift.add_argument("--runs", type=Path, default=Path("runs") / "reproduce",
+                       help="runs directory; results in <runs>/shift/results")
+    shift.add_argument("--threads", type=int, help="torch threads")
+    shift.set_defaults(func=_shift)
 
     stack = sub.add_parser("stack", help="run the ROS 2 nodes together (no ros2 launch needed)")
     stack.add_argument("--scenario", default="s1", help="scenario name or YAML path")
