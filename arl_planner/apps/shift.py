@@ -27,22 +27,12 @@ from arl_planner.apps.experiment import train_model
 from arl_planner.apps.reproduce import CHECKPOINT, MODES, _cached, _write_json, mcnemar_p, run_model
 from arl_planner.bag.plots import pyplot
 from arl_planner.rl.checkpoint import read_policy_info
+from arl_planner.rl.metrics import rolling_success
 from arl_planner.rl.policy import resolve_policy
 
 SEED_STRIDE = 100_000
 """Deployment seed k resets episode i with seed ``k * SEED_STRIDE + i``: other traffic, the
 same maps (map seeds do not depend on the seed)."""
-
-
-def rolling_success(outcomes: list[str], window: int) -> np.ndarray:
-    """Success rate over the last ``window`` episodes (fewer at the start), per episode."""
-    if window <= 0:
-        raise ValueError(f"window must be positive, got {window}")
-    wins = np.cumsum([o == "success" for o in outcomes], dtype=float)
-    ends = np.arange(1, len(wins) + 1)
-    starts = np.maximum(ends - window, 0)
-    before = np.concatenate([[0.0], wins])[starts]
-    return (wins - before) / (ends - starts)
 
 
 def summarise_shift(reports: dict[str, list[dict]], deploy: str, window: int) -> dict[str, Any]:

@@ -11,6 +11,8 @@ frames are rebuilt with :func:`arl_planner.ros.ros_io.frame_from_messages` and
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -23,12 +25,15 @@ from arl_planner.bag.bag import BagError, BagScan, decode, iter_messages, open_b
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import ObservationError, build_observation, default_layout
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
-from arl_planner.rl.metrics import EpisodeBuilder, summarise
+from arl_planner.rl.metrics import EpisodeBuilder, rolling_success, summarise
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 from arl_planner.ros import ros_io
 
 METRIC_TOPICS = ("episode_step", "episode_outcome")
 PLOT_TOPICS = ("odom", "road_markers")
+VERSION_TOPICS = ("planner_status",)
+TREND_BLOCKS = 5
+"""The run's trend: its success rate in this many consecutive blocks of episodes."""
 POLICY_TOPICS = (*FRAME_TOPICS, "cmd")
 AGREEMENT_TOLERANCE = 0.1
 """A candidate action agrees with the recorded one when no axis differs by more than this."""
@@ -46,6 +51,7 @@ class Recording:
         roads: ``(stamp_ns, [polyline (n, 2)])`` of every road message.
         frames: Complete frames by stamp (only when asked for).
         commands: The planner's first ``/arl/cmd`` axes per stamp they answer (when asked for).
+        versions: ``(stamp_ns, policy_version)`` of every planner status, in bag order.
         skipped: Topics whose message type is unknown here (their messages are skipped).
     """
 
@@ -56,6 +62,7 @@ class Recording:
     roads: list[tuple[int, list[np.ndarray]]] = field(default_factory=list)
     frames: dict[int, ros_io.FrameMessages] = field(default_factory=dict)
     commands: dict[int, np.ndarray] = field(default_factory=dict)
+    versions: list[tuple[int, int]] = field(default_factory=list)
     skipped: dict[str, str] = field(default_factory=dict)
 
 
@@ -67,7 +74,7 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
             listed).
     """
     topics = default_topics().topics
-    wanted = METRIC_TOPICS + PLOT_TOPICS + (POLICY_TOPICS if frames else ())
+    wanted = METRIC_TOPICS + PLOT_TOPICS + VERSION_TOPICS + (POLICY_TOPICS if frames else ())
     key_of = {topics[k].name: k for k in wanted}
     rec = Recording(open_bag(path))
     assembler = FrameAssembler(FRAME_TOPICS, keep=10_000)
@@ -102,6 +109,10 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
         elif key == "road_markers":
             rec.roads.append((ros_io.from_time(msg.markers[0].header.stamp) if msg.markers
                               else 0, _polylines(msg)))
+        elif key == "planner_status":
+            version = ros_io.diagnostic_values(msg).get("policy_version", "")
+            if version.lstrip("-").isdigit():  # a status without a version says nothing here
+                rec.versions.append((ros_io.from_time(msg.header.stamp), int(version)))
         elif key == "cmd":  # the first answer counts, as in the bridge (later: watchdog stops)
             rec.commands.setdefault(ros_io.from_time(msg.header.stamp),
                                     np.array(msg.axes, np.float32))
@@ -139,6 +150,39 @@ def episode_stamps(rec: Recording) -> dict[int, list[int]]:
     return out
 
 
+def episode_versions(rec: Recording) -> dict[int, int | None]:
+    """The policy version that drove each finished episode to its end: the latest planner
+    status stamped at or before its last frame (None without one)."""
+    statuses = sorted(rec.versions)
+    stamps = [stamp for stamp, _ in statuses]
+    ends = {episode: max(s) for episode, s in episode_stamps(rec).items()}
+    out: dict[int, int | None] = {}
+    for episode in rec.episodes.finished:
+        i = bisect.bisect_right(stamps, ends.get(episode, -1)) - 1
+        out[episode] = statuses[i][1] if i >= 0 else None
+    return out
+
+
+def success_trend(outcomes: list[str], blocks: int = TREND_BLOCKS) -> list[dict[str, Any]]:
+    edges = np.linspace(0, len(outcomes), min(blocks, len(outcomes)) + 1).round().astype(int)
+    return [{"episodes": [int(a), int(b)],
+             "success": float(np.mean([o == "success" for o in outcomes[a:b]]))}
+            for a, b in itertools.pairwise(edges)]
+
+
+def version_runs(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    for i, episode in enumerate(episodes):
+        if not out or out[-1]["version"] != episode["policy_version"]:
+            out.append({"version": episode["policy_version"], "first_episode": i,
+                        "episodes": 0, "successes": 0})
+        out[-1]["episodes"] += 1
+        out[-1]["successes"] += episode["outcome"] == "success"
+    for run in out:
+        run["success"] = run.pop("successes") / run["episodes"]
+    return out
+
+
 def evaluate_bag(path: Path, *, policy: Path | None = None) -> tuple[dict[str, Any], Recording]:
     """Metrics of a recorded run (and, with ``policy``, the candidate's open-loop agreement).
 
@@ -151,15 +195,19 @@ def evaluate_bag(path: Path, *, policy: Path | None = None) -> tuple[dict[str, A
     records = rec.episodes.records()
     read_s = time.perf_counter() - start
     size = sum(f.stat().st_size for f in rec.scan.files)
+    versions = episode_versions(rec)
     report: dict[str, Any] = {
         "bag": str(path), "finalised": rec.scan.finalised, "stopped": rec.scan.stopped,
         "messages": sum(rec.scan.counts.values()), "megabytes": round(size / 1e6, 3),
         "incomplete_episodes": rec.episodes.incomplete, "skipped_unknown_types": rec.skipped,
         "summary": summarise(records, dt=rec.episodes.dt or 0.1),
         "episodes": [{"outcome": r.outcome, "reward": r.reward, "steps": r.steps,
-                      "route_completion": r.route_completion, "map_seed": r.map_seed}
-                     for r in records],
+                      "route_completion": r.route_completion, "map_seed": r.map_seed,
+                      "policy_version": versions[e]}
+                     for e, r in zip(rec.episodes.finished, records, strict=True)],
         "read_s": round(read_s, 3)}
+    report["trend"] = success_trend([r.outcome for r in records])
+    report["versions"] = version_runs(report["episodes"])
     if policy is not None:
         report["policy"] = open_loop(rec, policy)
     return report, rec
@@ -242,6 +290,17 @@ def format_bag_report(report: dict[str, Any]) -> str:
     lines.append(f"  reward {s['reward_mean']:.2f} +- {s['reward_std']:.2f}   route "
                  f"{100 * s['route_completion_mean']:.1f} %   speed {s['speed_mean']:.2f} m/s   "
                  f"|d steering| {s['steering_delta_mean']:.4f}")
+    if len(report["trend"]) > 1:
+        lines.append("  success by block of episodes: " + " -> ".join(
+            f"{100 * b['success']:.0f} % ({b['episodes'][0] + 1}-{b['episodes'][1]})"
+            for b in report["trend"]))
+    runs = report["versions"]
+    if any(v["version"] is not None for v in runs):
+        shown = [*runs[:4], None, *runs[-4:]] if len(runs) > 9 else runs
+        lines.append("  policy versions: " + ", ".join(
+            f"... ({len(runs) - 8} more)" if v is None else
+            f"v{v['version']} from episode {v['first_episode'] + 1} ({v['episodes']} "
+            f"episodes, {100 * v['success']:.0f} % success)" for v in shown))
     if "policy" in report:
         p = report["policy"]
         lines.append(f"  candidate {p['policy']}: agreement {100 * p['agreement']:.1f} % "
@@ -269,6 +328,13 @@ def plot_bag(report: dict[str, Any], rec: Recording, out: Path, *,
     axes[0].set(xlabel="episode", ylabel="reward", title=f"{Path(report['bag']).name}: "
                 f"outcome per episode")
     axes[0].legend(fontsize=7, ncol=5)
+    if records:  # the trend, and where a new policy version took over
+        window = max(5, len(records) // 10)
+        rolling = axes[0].twinx()
+        rolling.plot(100 * rolling_success([r.outcome for r in records], window), c="k", lw=1)
+        rolling.set(ylim=(0, 100), ylabel=f"success, last {window} episodes (%)")
+        for run in report["versions"][1:]:
+            axes[0].axvline(run["first_episode"] - 0.5, c="0.5", ls=":", lw=0.8)
     offset = 0
     for r in records:
         x = offset + np.arange(r.steps)

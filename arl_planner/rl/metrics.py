@@ -60,6 +60,17 @@ def wilson_interval(successes: int, n: int, z: float = WILSON_Z) -> tuple[float,
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def rolling_success(outcomes: list[str], window: int) -> np.ndarray:
+    """Success rate over the last ``window`` episodes (fewer at the start), per episode."""
+    if window <= 0:
+        raise ValueError(f"window must be positive, got {window}")
+    wins = np.cumsum([o == "success" for o in outcomes], dtype=float)
+    ends = np.arange(1, len(wins) + 1)
+    starts = np.maximum(ends - window, 0)
+    before = np.concatenate([[0.0], wins])[starts]
+    return (wins - before) / (ends - starts)
+
+
 def summarise(episodes: list[EpisodeRecord], dt: float = 0.1) -> dict:
     """Aggregate metrics over episodes.
 

@@ -3,7 +3,6 @@ results are written and reused, and without --policy it trains model 3 first."""
 
 import json
 
-import numpy as np
 import pytest
 
 from arl_planner.apps import reproduce as repro
@@ -24,14 +23,6 @@ eval_freq: 300
 eval_episodes: 1
 td3: {hidden: [16, 16], batch_size: 32}
 """
-
-
-def test_rolling_success():
-    outcomes = ["success", "crash_vehicle", "success", "success", "out_of_road"]
-    np.testing.assert_allclose(shift.rolling_success(outcomes, 2), [1, 0.5, 0.5, 1, 0.5])
-    np.testing.assert_allclose(shift.rolling_success(outcomes, 10), [1, 0.5, 2 / 3, 0.75, 0.6])
-    with pytest.raises(ValueError, match="window must be positive, got 0"):
-        shift.rolling_success(outcomes, 0)
 
 
 def test_deploys_both_arms_on_the_same_maps_and_reuses_them(tmp_path, capsys):

@@ -15,7 +15,16 @@ from rosbags.rosbag2 import Reader
 
 from arl_planner.apps.offline_recording import record_offline
 from arl_planner.bag.bag import BagError, BagWriter, iter_messages, open_bag
-from arl_planner.bag.bag_eval import bag_transitions, evaluate_bag, load_recording, plot_bag
+from arl_planner.bag.bag_eval import (
+    Recording,
+    version_runs,
+    success_trend,
+    bag_transitions,
+    episode_versions,
+    evaluate_bag,
+    load_recording,
+    plot_bag,
+)
 from arl_planner.contract.topics import default_topics
 from arl_planner.rl.metrics import summarise
 from arl_planner.rl.policy import resolve_policy
@@ -60,6 +69,38 @@ def test_offline_metrics_equal_those_of_the_run(recorded, tmp_path: Path) -> Non
     assert [e["outcome"] for e in report["episodes"]] == [r.outcome for r in records]
     assert [p.name for p in plot_bag(report, rec, tmp_path)] == ["episodes.png",
                                                                  "trajectories.png"]
+    # Two episodes: two blocks of the trend; no planner ran, so no policy version.
+    assert [b["episodes"] for b in report["trend"]] == [[0, 1], [1, 2]]
+    assert report["versions"] == [{"version": None, "first_episode": 0, "episodes": 2,
+                                   "success": report["summary"]["outcomes"]["success"]["rate"]}]
+
+
+def test_each_episode_gets_the_policy_version_live_at_its_last_frame() -> None:
+    rec = Recording(scan=None)  # type: ignore[arg-type]
+    for episode, stamps in ((0, (100, 200)), (1, (300, 400)), (2, (500,))):
+        previous = stamps[0] - 100
+        for step, stamp in enumerate(stamps, 1):
+            values = {"episode": str(episode), "step": str(step), "steering": "0",
+                      "speed": "1", "previous_stamp_ns": str(previous)}
+            rec.steps.append((stamp, values))
+            rec.episodes.step(values, stamp)
+            previous = stamp
+        rec.episodes.outcome({"episode": str(episode), "outcome": "success", "reward": "1",
+                              "steps": str(len(stamps)), "route_completion": "1",
+                              "map_seed": "0"})
+    rec.versions += [(350, 2), (50, 0), (200, 1)]  # in any order
+    assert episode_versions(rec) == {0: 1, 1: 2, 2: 2}
+    rec.versions.clear()
+    assert episode_versions(rec) == {0: None, 1: None, 2: None}
+
+
+def test_the_report_shows_the_trend_and_the_versions() -> None:
+    episodes = [{"outcome": "success" if i > 5 else "out_of_road", "policy_version": i // 4}
+                for i in range(10)]
+    runs = version_runs(episodes)
+    assert [(r["version"], r["first_episode"], r["episodes"], r["success"]) for r in runs] == [
+        (0, 0, 4, 0.0), (1, 4, 4, 0.5), (2, 8, 2, 1.0)]
+    assert [b["success"] for b in success_trend([e["outcome"] for e in episodes])] == [0, 0, 0, 1, 1]
 
 
 def test_the_driving_policy_agrees_with_itself_open_loop(recorded) -> None:

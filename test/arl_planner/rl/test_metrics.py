@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from arl_planner.rl.metrics import EpisodeRecord, summarise, wilson_interval
+from arl_planner.rl.metrics import EpisodeRecord, rolling_success, summarise, wilson_interval
 
 
 def test_wilson_interval_known_values():
@@ -83,3 +83,12 @@ def test_episode_builder_refuses_an_episode_with_lost_step_reports():
     assert not builder.complete
     with pytest.raises(ValueError, match="ended after 3 steps but 1 of its step reports"):
         builder.records()
+
+
+def test_rolling_success():
+    outcomes = ["success", "crash_vehicle", "success", "success", "out_of_road"]
+    np.testing.assert_allclose(rolling_success(outcomes, 2), [1, 0.5, 0.5, 1, 0.5])
+    np.testing.assert_allclose(rolling_success(outcomes, 10), [1, 0.5, 2 / 3, 0.75, 0.6])
+    assert rolling_success([], 3).shape == (0,)
+    with pytest.raises(ValueError, match="window must be positive, got 0"):
+        rolling_success(outcomes, 0)
