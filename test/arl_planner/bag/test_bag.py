@@ -17,13 +17,13 @@ from arl_planner.apps.offline_recording import record_offline
 from arl_planner.bag.bag import BagError, BagWriter, iter_messages, open_bag
 from arl_planner.bag.bag_eval import (
     Recording,
-    version_runs,
-    success_trend,
     bag_transitions,
     episode_versions,
     evaluate_bag,
     load_recording,
     plot_bag,
+    success_trend,
+    version_runs,
 )
 from arl_planner.contract.topics import default_topics
 from arl_planner.rl.metrics import summarise
@@ -100,7 +100,8 @@ def test_the_report_shows_the_trend_and_the_versions() -> None:
     runs = version_runs(episodes)
     assert [(r["version"], r["first_episode"], r["episodes"], r["success"]) for r in runs] == [
         (0, 0, 4, 0.0), (1, 4, 4, 0.5), (2, 8, 2, 1.0)]
-    assert [b["success"] for b in success_trend([e["outcome"] for e in episodes])] == [0, 0, 0, 1, 1]
+    trend = success_trend([e["outcome"] for e in episodes])
+    assert [b["success"] for b in trend] == [0, 0, 0, 1, 1]
 
 
 def test_the_driving_policy_agrees_with_itself_open_loop(recorded) -> None:
