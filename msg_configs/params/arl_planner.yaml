@@ -2,7 +2,7 @@
 arl_planner:
   ros__parameters:
     use_sim_time: true
-    policy: default           # checkpoint directory, or default (arl_planner/default_policy)
+    policy: default           # checkpoint directory, or a shipped name: default, m1 ... m4 (arl_planner/policies/)
     retrain.updates: 10       # TD3 updates per ~/retrain session (the adapter sets it per rule)
     retrain.min_transitions: 0  # transitions needed before a session (at least one batch)
     buffer_capacity: 100000

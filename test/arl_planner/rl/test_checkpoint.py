@@ -201,7 +201,7 @@ def test_untrained_agent_round_trips(tmp_path: Path) -> None:
 
 def test_shipped_default_policy_still_loads_and_trains() -> None:
     # Written before TD3Config.precision replaced bf16_autocast: read as the fp32 update.
-    path = Path(__file__).resolve().parents[3] / "arl_planner" / "default_policy"
+    path = Path(__file__).resolve().parents[3] / "arl_planner" / "policies" / "default"
     agent, info = TD3.load(path, expected_layout_hash=None)
     assert info.config.precision == "fp32" and info.config.hidden == (256, 256)
     g = torch.Generator().manual_seed(0)
@@ -235,6 +235,6 @@ def test_load_policy_checks_layout_and_dimensions_always(tmp_path: Path) -> None
         "observation_layout_hash": "not-this-one", "train_avg_reward": 0.0, "steps_trained": 0})
     with pytest.raises(CheckpointError, match="trained on observation layout 'not-this-one'"):
         load_policy(tmp_path / "other")
-    shipped = Path(__file__).resolve().parents[3] / "arl_planner" / "default_policy"
+    shipped = Path(__file__).resolve().parents[3] / "arl_planner" / "policies" / "default"
     actor, info = load_policy(shipped)
     assert info.state_dim == layout.size and actor.act(np.zeros(layout.size)).shape == (2,)
