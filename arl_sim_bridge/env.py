@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
+from arl_planner.contract.command import check_command
 from arl_planner.contract.frame import Frame
 from arl_planner.contract.observation import ObservationLayout, build_observation, default_layout
 from arl_sim_bridge.scenario import ScenarioConfig, load_scenario
@@ -30,15 +31,10 @@ def validate_action(action: Any) -> np.ndarray:
     Raises:
         ValueError: Naming the value when it is not two finite numbers in [-1, 1].
     """
-    array = np.asarray(action, dtype=float).reshape(-1)
-    if array.shape != (2,):
-        raise ValueError(f"action {action!r} has {array.size} values, expected 2 "
-                         "([steering, throttle])")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"action {array.tolist()} is not finite, expected values in [-1, 1]")
-    if np.any(np.abs(array) > 1.0 + 1e-6):
-        raise ValueError(f"action {array.tolist()} is out of range, expected values in [-1, 1]")
-    return np.clip(array, -1.0, 1.0)
+    check = check_command(action, noun="action", tolerance=1e-6)
+    if check.problem is not None:
+        raise ValueError(check.problem)
+    return check.command
 
 
 class ArlDrivingEnv(gym.Env):

@@ -12,19 +12,12 @@ from typing import Any
 import numpy as np
 
 from arl_planner.contract import outcomes
+from arl_planner.contract.command import check_command
 from arl_planner.contract.frame import Frame
 from arl_sim_bridge.env import ArlDrivingEnv
 
 SAFE_COMMAND = np.array(outcomes.SAFE_COMMAND)
 """Straight wheels, full brake: what replaces a missing, stale or unusable command."""
-
-
-def _preview(array: np.ndarray, shown: int = 4) -> str:
-    # A log line stays short whatever arrives: a 100 000-axis Joy is named, not printed.
-    if array.size <= 2 * shown:
-        return str(array.tolist())
-    head = ", ".join(str(v) for v in array[:shown].tolist())
-    return f"[{head}, ...] ({array.size} values)"
 
 
 def sanitize_command(axes: Any) -> tuple[np.ndarray, str | None]:
@@ -33,17 +26,12 @@ def sanitize_command(axes: Any) -> tuple[np.ndarray, str | None]:
     Wrong length or non-finite values are rejected (the safe command is applied instead);
     finite values out of [-1, 1] are clamped.
     """
-    array = np.asarray(axes, dtype=float).reshape(-1)
-    if array.shape != (2,):
-        return SAFE_COMMAND.copy(), (f"command {_preview(array)} has {array.size} axes, "
-                                     "expected 2 ([steering, throttle]); applied the safe stop")
-    if not np.isfinite(array).all():
-        return SAFE_COMMAND.copy(), (f"command {array.tolist()} is not finite, expected values "
-                                     "in [-1, 1]; applied the safe stop")
-    clipped = np.clip(array, -1.0, 1.0)
-    if not np.array_equal(clipped, array):
-        return clipped, f"command {array.tolist()} is out of [-1, 1]; clamped to {clipped.tolist()}"
-    return array, None
+    check = check_command(axes)
+    if check.command is None:
+        return SAFE_COMMAND.copy(), f"{check.problem}; applied the safe stop"
+    if check.problem is not None:
+        return check.command, f"{check.problem}; clamped to {check.command.tolist()}"
+    return check.command, None
 
 
 @dataclass(frozen=True)

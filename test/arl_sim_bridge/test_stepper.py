@@ -44,7 +44,7 @@ def test_stepper_reproduces_the_env_and_its_clock_never_repeats() -> None:
 def test_a_huge_command_is_named_not_printed() -> None:
     cmd, why = sanitize_command(np.arange(100_000.0))
     np.testing.assert_array_equal(cmd, SAFE_COMMAND)
-    assert why.startswith("command [0.0, 1.0, 2.0, 3.0, ...] (100000 values) has 100000 axes")
+    assert why.startswith("command [0.0, 1.0, 2.0, 3.0, ...] (100000 values) has 100000 values")
     assert len(why) < 200
 
 
