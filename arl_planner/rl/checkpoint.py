@@ -13,14 +13,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 from arl_planner.contract.config import is_kind as _is_kind
 from arl_planner.contract.observation import ObservationLayout, default_layout
 from arl_planner.rl.networks import Actor
 from arl_planner.rl.td3 import NETWORK_FILES, TD3, TD3Config
+from arl_planner.rl.tensor_files import read_arrays
 
 ACTION_DIM = 2
 """Every policy of the stack outputs ``[steering, throttle]``."""
@@ -358,29 +358,5 @@ def _read_policy(
 
 
 def _read_tensors(file: Path, expected: Mapping[str, torch.Size]) -> dict[str, torch.Tensor]:
-    try:
-        tensors = load_file(str(file))
-    except SafetensorError as exc:
-        raise CheckpointError(f"{file} is not a readable safetensors file: {exc}") from exc
-    missing = sorted(set(expected) - set(tensors))
-    unexpected = sorted(set(tensors) - set(expected))
-    if missing or unexpected:
-        raise CheckpointError(
-            f"{file}: missing tensors {missing}, unexpected tensors {unexpected}"
-        )
-    for key, shape in expected.items():
-        tensor = tensors[key]
-        if tensor.shape != shape:
-            raise CheckpointError(
-                f"{file}: tensor {key!r} has shape {tuple(tensor.shape)}, expected {tuple(shape)}"
-            )
-        if tensor.dtype != torch.float32:
-            raise CheckpointError(
-                f"{file}: tensor {key!r} has dtype {tensor.dtype}, expected torch.float32"
-            )
-        bad = int((~torch.isfinite(tensor)).sum())
-        if bad:
-            raise CheckpointError(
-                f"{file}: tensor {key!r} has {bad} non-finite values (NaN or inf)"
-            )
-    return tensors
+    arrays = read_arrays(file, {k: tuple(v) for k, v in expected.items()}, error=CheckpointError)
+    return {k: torch.from_numpy(v) for k, v in arrays.items()}

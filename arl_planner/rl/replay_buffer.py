@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError, safe_open
-from safetensors.numpy import load_file, save_file
+from safetensors.numpy import save_file
+
+from arl_planner.rl.tensor_files import read_arrays, read_header
 
 _FORMAT = "arl_planner.ReplayBuffer/1"
 _ARRAYS = ("state", "action", "next_state", "reward", "not_done")
@@ -183,12 +184,7 @@ class ReplayBuffer:
         file = Path(path)
         if not file.is_file():
             raise ValueError(f"replay buffer file {file} does not exist")
-        try:
-            arrays = load_file(str(file))
-            with safe_open(str(file), framework="numpy") as handle:
-                metadata = handle.metadata() or {}
-        except SafetensorError as exc:
-            raise ValueError(f"{file} is not a readable safetensors file: {exc}") from exc
+        metadata, shapes = read_header(file)
         if metadata.get("format") != _FORMAT:
             raise ValueError(
                 f"{file}: format {metadata.get('format')!r}, expected {_FORMAT!r}"
@@ -197,25 +193,18 @@ class ReplayBuffer:
             capacity, ptr, size = (int(metadata[k]) for k in ("capacity", "ptr", "size"))
         except (KeyError, ValueError) as exc:
             raise ValueError(f"{file}: bad capacity/ptr/size metadata {metadata}") from exc
-        missing = [name for name in _ARRAYS if name not in arrays]
+        missing = [name for name in _ARRAYS if name not in shapes]
         if missing:
             raise ValueError(f"{file} is missing arrays {missing}")
-        state_dim, action_dim = arrays["state"].shape[-1], arrays["action"].shape[-1]
+        state_dim, action_dim = shapes["state"][-1], shapes["action"][-1]
         buffer = cls(state_dim, action_dim, capacity, seed=seed)
         # Until the ring is full, rows fill from 0 and ptr == size.
         if not (0 <= ptr < capacity and (size == capacity or ptr == size)):
             raise ValueError(f"{file}: ptr {ptr} / size {size} do not fit capacity {capacity}")
         widths = {"state": state_dim, "action": action_dim, "next_state": state_dim,
                   "reward": 1, "not_done": 1}
-        for name, width in widths.items():
-            array = arrays[name]
-            if array.shape != (size, width) or array.dtype != np.float32:
-                raise ValueError(
-                    f"{file}: array {name!r} is {array.dtype} {array.shape}, expected "
-                    f"float32 {(size, width)}"
-                )
-            if not np.isfinite(array).all():
-                raise ValueError(f"{file}: array {name!r} holds non-finite values")
+        arrays = read_arrays(file, {name: (size, width) for name, width in widths.items()})
+        for name, array in arrays.items():
             getattr(buffer, name)[:size] = array
         buffer.ptr, buffer.size = ptr, size
         return buffer
