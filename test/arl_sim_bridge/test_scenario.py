@@ -52,3 +52,20 @@ def test_unknown_scenario_name():
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         load_scenario(tmp_path / "nope.yaml")
+
+
+def test_each_robustness_variant_is_s1_with_one_thing_changed():
+    from dataclasses import asdict
+
+    from arl_planner.contract.config import config_dir
+
+    s1 = asdict(load_scenario("s1"))
+    files = sorted((config_dir() / "scenarios" / "robustness").glob("*.yaml"))
+    assert len(files) == 10
+    for path in files:
+        variant = asdict(load_scenario(f"robustness/{path.stem}"))
+        changed = {(part, key) for part in ("map", "traffic") for key in s1[part]
+                   if variant[part][key] != s1[part][key]}
+        assert len(changed) == 1, (path.stem, changed)
+        assert {k for k in s1 if k not in ("map", "traffic", "name", "description")
+                and variant[k] != s1[k]} == set(), path.stem
