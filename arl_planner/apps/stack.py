@@ -3,6 +3,7 @@ start the three nodes as processes on one ROS domain, report outcomes, stop clea
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -93,8 +94,26 @@ def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
     return commands
 
 
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _die_with(parent: int) -> Callable[[], None]:
+    """A ``preexec_fn``: the child gets SIGTERM (its clean stop: the recorder finalises its
+    bag) when ``parent`` dies, even by ``kill -9``. Linux only; elsewhere it does nothing."""
+    def arm() -> None:
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        except (OSError, AttributeError):
+            return
+        if os.getppid() != parent:  # the parent died before the prctl: no signal will come
+            os.kill(os.getpid(), signal.SIGTERM)
+    return arm
+
+
 class Processes:
-    """Child processes in their own sessions, so that signals reach them only through us."""
+    """Child processes in their own sessions, so that signals reach them only through us, and
+    which get SIGTERM when this process dies (``PR_SET_PDEATHSIG``), so none outlives it."""
 
     def __init__(self, commands: list[tuple[str, list[str]]], env: dict[str, str],
                  log_dir: Path | None = None) -> None:
@@ -110,7 +129,8 @@ class Processes:
                    if self.log_dir else None)
             self.children[name] = subprocess.Popen(argv, env=self.env, stdout=out,
                                                    stderr=subprocess.STDOUT if out else None,
-                                                   start_new_session=True)
+                                                   start_new_session=True,
+                                                   preexec_fn=_die_with(os.getpid()))
 
     def exited(self) -> dict[str, int]:
         """Children that have exited, with their exit codes."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -157,6 +158,46 @@ def test_arl_stack_runs_episodes_and_stops_cleanly(checkpoint, ros_domain, tmp_p
     assert Path(summary["bag"]).parent == tmp_path
     assert set(summary["exit_codes"].values()) == {0}, summary
     assert result.stdout.count("episode ") == 2
+
+
+def _children_on(domain: int) -> set[int]:
+    """Processes whose environment names this ROS domain (arl stack's children)."""
+    pids = set()
+    for environ in Path("/proc").glob("[0-9]*/environ"):
+        try:
+            if f"ROS_DOMAIN_ID={domain}\0".encode() in environ.read_bytes():
+                pids.add(int(environ.parent.name))
+        except OSError:  # gone, or not ours
+            continue
+    return pids
+
+
+def test_after_kill_9_of_arl_stack_its_children_stop_and_the_bag_is_finalised(
+        checkpoint, ros_domain, tmp_path) -> None:
+    stack = subprocess.Popen(
+        [sys.executable, "-m", "arl_planner.apps.cli", "stack", "--scenario", "straight",
+         "--policy", str(checkpoint), "--episodes", "100000", "--domain-id", str(ros_domain),
+         "--log-dir", str(tmp_path), "--bag-dir", str(tmp_path), "--run", "run"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert stack.stdout.readline()  # its banner, once the nodes are being started
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(_children_on(ros_domain) - {stack.pid}) < 4:
+            time.sleep(0.2)
+        children = _children_on(ros_domain) - {stack.pid}
+        assert len(children) == 4, children  # the recorder, bridge, planner and adapter
+        stack.stdout.readline()  # an episode ended: everything runs
+    finally:
+        stack.kill()
+        stack.wait()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and _children_on(ros_domain) & children:
+        time.sleep(0.2)
+    left = _children_on(ros_domain) & children
+    for pid in left:  # not to leave them running when this fails
+        os.kill(pid, signal.SIGKILL)
+    assert not left
+    assert (tmp_path / "run" / "metadata.yaml").is_file()  # SIGTERM: the recorder finalised
 
 
 def _frame_messages(stamp_ns: int) -> ros_io.FrameMessages:
