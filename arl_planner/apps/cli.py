@@ -194,12 +194,13 @@ def _bag_play(args: argparse.Namespace) -> int:
 
 
 def _retrain(args: argparse.Namespace) -> int:
-    """Call the planner's ~/retrain service and print its response."""
-    from arl_planner.apps.stack import call_retrain
+    """Force a training session on the planner and print its result."""
+    from arl_planner.apps.stack import retrain
 
-    success, message = call_retrain(args.domain_id, timeout=args.timeout)
-    print(json.dumps({"success": success, "message": message}))
-    return 0 if success else 1
+    result = retrain(args.domain_id, updates=args.updates, timeout=args.timeout,
+                     session_timeout=args.session_timeout)
+    print(json.dumps(result))
+    return 0 if result["success"] else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -318,9 +319,15 @@ def build_parser() -> argparse.ArgumentParser:
                           help="seconds between creating the publishers and the first message")
     bag_play.set_defaults(func=_bag_play)
 
-    retrain = sub.add_parser("retrain", help="call the planner's ~/retrain service")
+    retrain = sub.add_parser("retrain", help="force a training session on the planner "
+                             "(~/retrain) and wait for its result")
     retrain.add_argument("--domain-id", type=int, required=True, help="the stack's ROS_DOMAIN_ID")
-    retrain.add_argument("--timeout", type=float, default=10.0, help="seconds to wait")
+    retrain.add_argument("--updates", type=int,
+                         help="TD3 updates of this session (sets the planner's retrain.updates)")
+    retrain.add_argument("--timeout", type=float, default=10.0,
+                         help="seconds to wait for each service")
+    retrain.add_argument("--session-timeout", type=float, default=3600.0,
+                         help="seconds to wait for the session's end")
     retrain.set_defaults(func=_retrain)
     return parser
 

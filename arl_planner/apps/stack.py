@@ -283,35 +283,93 @@ def _wait_for_recorder(node: Any, executor: Any, procs: Processes,
         executor.spin_once(timeout_sec=0.05)
 
 
-def call_retrain(domain_id: int, timeout: float = 10.0) -> tuple[bool, str]:
-    """Call the planner's ``~/retrain`` on ``domain_id``; return (success, message).
+def retrain(domain_id: int, *, updates: int | None = None, timeout: float = 10.0,
+            session_timeout: float = 3600.0) -> dict[str, Any]:
+    """Force a training session on the planner of ``domain_id`` and wait for its end.
+
+    Sets the planner's ``retrain.updates`` first when ``updates`` is given (through its
+    standard parameter service, which checks the range), calls ``~/retrain``, then follows the
+    planner's status until the session has ended.
+
+    Returns:
+        ``{"success", "message"}``, the planner's answer, when it refused; else the session's
+        result ``{"success", "message" (with the critic loss), "policy_version",
+        "updates_done" (the planner's total), "seconds"}``.
 
     Raises:
-        TimeoutError: If the service does not appear or answer within ``timeout`` s.
+        TimeoutError: If a service does not appear or answer within ``timeout`` s, or the
+            session does not end within ``session_timeout`` s.
     """
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.srv import SetParameters
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
     from std_srvs.srv import Trigger
 
     from arl_planner.contract.topics import default_topics
+    from arl_planner.ros import ros_io
     from arl_planner.ros.node_main import own_context
 
+    topics = default_topics()
     context = own_context(domain_id)
     try:
         node = rclpy.create_node("arl_retrain_client", context=context)
-        name = default_topics().services["retrain"].name
-        client = node.create_client(Trigger, name)
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise TimeoutError(f"service {name} is not available on ROS domain {domain_id} "
-                               f"after {timeout} s (is the planner running there?)")
-        future = client.call_async(Trigger.Request())
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
-        if not future.done():
-            raise TimeoutError(f"service {name} did not answer within {timeout} s")
-        response = future.result()
-        node.destroy_node()
-        return bool(response.success), str(response.message)
+        statuses: list[dict[str, str]] = []
+        spec = topics.planner_status
+        node.create_subscription(DiagnosticArray, spec.name,
+                                 lambda m: statuses.append(ros_io.diagnostic_values(m)),
+                                 ros_io.qos_profile(spec.qos, min_depth=ros_io.BURST_DEPTH))
+
+        def call(srv_type: Any, name: str, request: Any) -> Any:
+            client = node.create_client(srv_type, name)
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f"service {name} is not available on ROS domain "
+                                   f"{domain_id} after {timeout} s (is the planner running "
+                                   "there?)")
+            future = client.call_async(request)
+            executor.spin_until_future_complete(future, timeout_sec=timeout)
+            if not future.done():
+                raise TimeoutError(f"service {name} did not answer within {timeout} s")
+            return future.result()
+
+        def result(success: bool, message: str, **extra: Any) -> dict[str, Any]:
+            return {"success": success, "message": message, **extra}
+
+        if updates is not None:
+            param = Parameter("retrain.updates", Parameter.Type.INTEGER, updates)
+            answer = call(SetParameters, topics.services["planner_set_parameters"].name,
+                          SetParameters.Request(parameters=[param.to_parameter_msg()])).results[0]
+            if not answer.successful:
+                return result(False, f"retrain.updates {updates} refused: {answer.reason}")
+        def fingerprint(status: dict[str, str]) -> tuple[str | None, ...]:
+            return tuple(status.get(k) for k in ("policy_version", "last_session",
+                                                 "updates_done"))
+
+        wait = time.monotonic() + 3.0  # the planner's latched status, before the call
+        while not statuses and time.monotonic() < wait:
+            executor.spin_once(timeout_sec=0.1)
+        before = fingerprint(statuses[-1]) if statuses else None
+        seen = len(statuses)
+        start = time.monotonic()
+        response = call(Trigger, topics.services["retrain"].name, Trigger.Request())
+        if not response.success:
+            return result(False, str(response.message))
+        # The planner publishes its status as the session starts and as it ends.
+        deadline = start + session_timeout
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+            new = statuses[seen:]
+            if new and new[-1].get("training_state") != "training" and (
+                    any(s.get("training_state") == "training" for s in new)
+                    or fingerprint(new[-1]) != before):
+                last = new[-1]
+                return result(last.get("training_state") == "idle", last.get("last_session", ""),
+                              policy_version=int(last.get("policy_version", -1)),
+                              updates_done=int(last.get("updates_done", 0)),
+                              seconds=round(time.monotonic() - start, 3))
+        raise TimeoutError(f"the training session did not end within {session_timeout} s")
     finally:
         rclpy.try_shutdown(context=context)

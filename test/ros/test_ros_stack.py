@@ -103,10 +103,10 @@ def test_planner_observation_over_dds_equals_the_env_observation(probe, children
         np.testing.assert_array_equal(by_stamp[stamp], build_observation(frame))
 
 
-def _retrain_cli(domain: int) -> str:
+def _retrain_cli(domain: int, *extra: str) -> str:
     result = subprocess.run([sys.executable, "-m", "arl_planner.apps.cli", "retrain", "--domain-id",
-                             str(domain), "--timeout", "20"], capture_output=True, text=True,
-                            timeout=60)
+                             str(domain), "--timeout", "20", *extra], capture_output=True,
+                            text=True, timeout=120)
     return result.stdout
 
 
@@ -118,11 +118,18 @@ def test_retrain_from_another_process_bumps_the_policy_version(probe, children, 
     children.start("bridge", BRIDGE, scenario="straight")
     probe.wait_for(lambda: status and int(ros_io.diagnostic_values(status[-1])["buffer_size"])
                    >= 32, "32 transitions in the planner's buffer", 60)
-    assert '"success": true' in (out := _retrain_cli(ros_domain)), out
-    probe.wait_for(lambda: int(ros_io.diagnostic_values(status[-1])["policy_version"]) >= 1,
-                   "policy version 1", 30)
+    # arl retrain waits for the session's end and says what it gave.
+    done = json.loads(_retrain_cli(ros_domain))
+    assert done["success"] and done["policy_version"] == 1 and done["updates_done"] == 10, done
+    assert "critic loss" in done["message"] and done["seconds"] > 0, done
+    done = json.loads(_retrain_cli(ros_domain, "--updates", "25"))
+    assert done["policy_version"] == 2 and done["updates_done"] == 35, done
+    refused = json.loads(_retrain_cli(ros_domain, "--updates", "0"))
+    assert not refused["success"] and "retrain.updates 0 refused" in refused["message"], refused
+    probe.wait_for(lambda: int(ros_io.diagnostic_values(status[-1])["policy_version"]) >= 2,
+                   "policy version 2", 30)
     last = ros_io.diagnostic_values(status[-1])
-    assert int(last["updates_done"]) == 10
+    assert int(last["updates_done"]) == 35
     # A long session, set through the standard parameter service; a second call is refused.
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
