@@ -7,11 +7,12 @@ parameter files.
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 
+from arl_planner.ros.node_main import DISCOVERY_RANGE, SAFE_DISCOVERY
 from launch import LaunchDescription
 
 
@@ -27,7 +28,11 @@ def generate_launch_description() -> LaunchDescription:
     # planner subscribes once the bridge (and the recorder) listen to its commands.
     # (IfCondition's truth values: true / 1, any case)
     subscribers = PythonExpression(["2 if '", record, "'.lower() in ('true', '1') else 1"])
+    # Discovery stays on this machine unless the user set its range.
+    local = [] if os.environ.get(DISCOVERY_RANGE) else [
+        SetEnvironmentVariable(DISCOVERY_RANGE, SAFE_DISCOVERY)]
     return LaunchDescription([
+        *local,
         DeclareLaunchArgument("scenario", default_value="s1", description="scenario name or path"),
         DeclareLaunchArgument("policy", default_value="default", description="checkpoint dir"),
         DeclareLaunchArgument("mode", default_value="lockstep", description="lockstep|realtime"),

@@ -17,6 +17,7 @@ from typing import Any
 
 from arl_planner.bag.bag import check_run_name, default_run_name
 from arl_planner.contract.config import config_dir
+from arl_planner.ros.node_main import DISCOVERY_RANGE, default_discovery
 
 RECORDER = ("arl_recorder", "arl_planner.bag.recorder_node", "arl_recorder.yaml")
 NODES = (("sim_bridge", "arl_sim_bridge.bridge_node", "sim_bridge.yaml"),
@@ -32,13 +33,13 @@ def isolated_domain_id() -> int:
     return 10 + os.getpid() % 90
 
 
-def ros_env(domain_id: int, *, localhost: bool = True) -> dict[str, str]:
-    """This process's environment with the domain set (and discovery kept on this machine)."""
+def ros_env(domain_id: int) -> dict[str, str]:
+    """This process's environment with the domain set, and discovery kept on this machine
+    unless the user set its range (:func:`~arl_planner.ros.node_main.default_discovery`)."""
     if not 0 <= domain_id <= 101:
         raise ValueError(f"ROS domain id {domain_id} is out of range, expected 0..101")
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1")
-    if localhost:
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    default_discovery(env)
     return env
 
 
@@ -178,7 +179,7 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
                 for s in (signal.SIGINT, signal.SIGTERM)}
     outcomes: list[dict[str, str]] = []
     start = time.monotonic()
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    os.environ[DISCOVERY_RANGE] = env[DISCOVERY_RANGE]
     context = own_context(domain)
     # Subscribe before the nodes start, so that discovery is done before the first outcome.
     node = rclpy.create_node("arl_stack", context=context)

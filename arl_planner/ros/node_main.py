@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, MutableMapping
 
 import rclpy
 from rclpy.context import Context
@@ -14,11 +15,25 @@ from rclpy.signals import SignalHandlerOptions
 
 from arl_planner.contract.config import ConfigError
 
+DISCOVERY_RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+SAFE_DISCOVERY = "LOCALHOST"
+"""Every entry point discovers only on this machine unless the user set the range: a node
+started alone, from the launch file, by ``arl stack`` or by a colcon executable. Open it up
+with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` (and ``ROS_STATIC_PEERS`` for other hosts)."""
+
+
+def default_discovery(env: MutableMapping[str, str] = os.environ) -> str:
+    """Set the discovery range to localhost in ``env`` unless it is set; return the range."""
+    if not env.get(DISCOVERY_RANGE):
+        env[DISCOVERY_RANGE] = SAFE_DISCOVERY
+    return env[DISCOVERY_RANGE]
+
 
 def own_context(domain_id: int | None) -> Context:
     """An initialised rclpy context of its own on ``domain_id`` (None: the environment's), with
     no signal handlers (the caller keeps its own); end it with ``rclpy.try_shutdown(context=)``.
     What ``arl stack``, ``arl retrain``, ``arl bag play`` and the benches run their own node on."""
+    default_discovery()
     context = Context()
     rclpy.init(context=context, domain_id=domain_id,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -58,6 +73,7 @@ def run_node(name: str, make: Callable[[], Node], args: list[str] | None = None,
     Raises:
         SystemExit: With code 2 when a parameter or file is invalid, after logging why.
     """
+    default_discovery()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL if ros_signals
                else SignalHandlerOptions.NO)
     node = None
