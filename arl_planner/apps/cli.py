@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-POLICY_HELP = ("checkpoint directory, 'default' (the shipped policy), 'baseline' (pure pursuit "
-               "on the frames) or 'expert' (the privileged rule-based driver)")
+POLICY_HELP = ("checkpoint directory, a shipped policy ('default', 'm1' ... 'm4'), 'baseline' "
+               "(pure pursuit on the frames) or 'expert' (the privileged rule-based driver)")
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -272,7 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     shift = sub.add_parser("shift", help="adaptation under shift: train on one scenario, "
                            "deploy on another with and without the adaptive module")
-    shift.add_argument("--policy", help="checkpoint to deploy (default: train --model first)")
+    shift.add_argument("--policy", help="checkpoint or shipped policy to deploy (default: train "
+                       "--model first)")
     shift.add_argument("--model", default="m3", choices=["m1", "m2", "m3", "m4"])
     shift.add_argument("--recipe", choices=["paper", "ours"], default="ours")
     shift.add_argument("--budget", choices=["quarter", "full"], default="quarter")
@@ -288,7 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     stack = sub.add_parser("stack", help="run the ROS 2 nodes together (no ros2 launch needed)")
     stack.add_argument("--scenario", default="s1", help="scenario name or YAML path")
-    stack.add_argument("--policy", default="default", help="checkpoint directory or 'default'")
+    stack.add_argument("--policy", default="default",
+                       help="checkpoint directory or a shipped policy ('default', 'm1' ... 'm4')")
     stack.add_argument("--episodes", type=int, default=3, help="episodes, then stop")
     stack.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     stack.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
@@ -305,7 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)
     bag_eval = bag_sub.add_parser("eval", help="metrics and plots of a recorded run")
     bag_eval.add_argument("bag", type=Path, help="rosbag2 directory (bags/<run>) or .mcap file")
-    bag_eval.add_argument("--policy", help="candidate checkpoint to run open-loop on the frames")
+    bag_eval.add_argument("--policy", help="candidate checkpoint (or shipped policy) to run "
+                          "open-loop on the frames")
     bag_eval.add_argument("--json", action="store_true", help="print the full report as JSON")
     bag_eval.add_argument("--plots", type=Path, help="plot directory (default out/bag_eval/<run>)")
     bag_eval.add_argument("--no-plots", action="store_true", help="no PNGs")
