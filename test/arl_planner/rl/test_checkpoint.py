@@ -199,11 +199,16 @@ def test_untrained_agent_round_trips(tmp_path: Path) -> None:
     assert loaded.train(FixedBatch(), iterations=2)["actor_updates"] == 1
 
 
-def test_shipped_default_policy_still_loads_and_trains() -> None:
+def test_a_checkpoint_written_before_precision_still_loads_and_trains(tmp_path: Path) -> None:
     # Written before TD3Config.precision replaced bf16_autocast: read as the fp32 update.
-    path = Path(__file__).resolve().parents[3] / "arl_planner" / "policies" / "default"
+    path = TD3(59, 2, 1.0, TD3Config(hidden=(16, 16), batch_size=256, precision="fp32")).save(
+        tmp_path / "old", metadata=METADATA | {"observation_layout_hash": "x"})
+    policy = json.loads((path / "policy.json").read_text())
+    del policy["config"]["precision"]
+    policy["config"]["bf16_autocast"] = False
+    (path / "policy.json").write_text(json.dumps(policy))
     agent, info = TD3.load(path, expected_layout_hash=None)
-    assert info.config.precision == "fp32" and info.config.hidden == (256, 256)
+    assert info.config.precision == "fp32" and info.config.hidden == (16, 16)
     g = torch.Generator().manual_seed(0)
     batch = (torch.rand(256, 59, generator=g), torch.rand(256, 2, generator=g) * 2 - 1,
              torch.rand(256, 59, generator=g), torch.randn(256, 1, generator=g),
