@@ -24,6 +24,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Iterable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -55,8 +56,9 @@ PAPER_S1 = {"m1": (25, 15), "m2": (20, 10), "m3": (20, 5), "m4": (10, 0)}
 COMPARISONS = (("m1", "static", "m1", "adaptive"), ("m2", "static", "m2", "adaptive"),
                ("m3", "static", "m3", "adaptive"), ("m4", "static", "m4", "adaptive"),
                ("m1", "static", "m2", "static"), ("m3", "adaptive", "m4", "adaptive"),
-               ("m1", "static", "m3", "adaptive"))
-"""Paired comparisons (A, then B): adaptation, training length, and the lateral reward."""
+               ("m1", "static", "m3", "adaptive"), ("m1", "static", "m4", "adaptive"))
+"""Paired comparisons (A, then B): adaptation, training length, the lateral reward, and the
+paper's weakest model against its best."""
 
 
 def run_model(model: str, seed: int, budget: str, recipe: str = "paper") -> ModelConfig:
@@ -318,14 +320,13 @@ def reproduce(runs: Path, *, budget: str = "quarter", recipe: str = "paper",
                 log(f"evaluate {name} {mode} on {episodes} maps per scenario")
                 table_runs[model, mode].append(_cached(
                     root / "eval" / f"{name}-{mode}.json",
-                    lambda name=name, mode=mode: evaluate(
-                        run_dirs[name] / CHECKPOINT, list(SCENARIOS), episodes,
-                        adaptive=mode == "adaptive", progress=False)))
+                    partial(evaluate, run_dirs[name] / CHECKPOINT, list(SCENARIOS), episodes,
+                            adaptive=mode == "adaptive", progress=False)))
     references = {}
     for driver in RULE_DRIVERS:
         log(f"evaluate the {driver} on {episodes} maps per scenario")
-        references[driver] = _cached(root / "eval" / f"{driver}.json", lambda d=driver: evaluate(
-            d, list(SCENARIOS), episodes, progress=False))
+        references[driver] = _cached(root / "eval" / f"{driver}.json", partial(
+            evaluate, driver, list(SCENARIOS), episodes, progress=False))
     table = summarise_table(table_runs, references)
     _write_json(results / "results.json", {"budget": budget, "recipe": recipe,
                                            "episodes": episodes, "seeds": counts, **table})
