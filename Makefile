@@ -26,6 +26,7 @@ demo: venv
 
 lint: venv
 	$(VENV)/bin/ruff check .
+	$(PY) -m mypy
 
 unit: venv
 	$(PY) -m pytest -q
@@ -48,4 +49,4 @@ bench: venv
 	$(PY) bench/sim.py
 
 clean:
-	rm -rf build install log out .pytest_cache .ruff_cache
+	rm -rf build install log out .pytest_cache .ruff_cache .mypy_cache

@@ -33,6 +33,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from itertools import permutations
+from typing import Any
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, StraightLane
@@ -404,10 +405,10 @@ def _straight(rng: np.random.Generator, cursor: _Cursor, n: int, width: float) -
 
 
 def _curve(rng: np.random.Generator, cursor: _Cursor, n: int, width: float) -> Built:
-    params = {"radius": float(rng.uniform(*CURVE_RADIUS)),
-              "angle_deg": float(rng.uniform(*CURVE_ANGLE_DEG)),
-              "left": bool(rng.random() < 0.5),
-              "length": float(rng.uniform(*CURVE_LENGTH))}
+    params: dict[str, Any] = {"radius": float(rng.uniform(*CURVE_RADIUS)),
+                              "angle_deg": float(rng.uniform(*CURVE_ANGLE_DEG)),
+                              "left": bool(rng.random() < 0.5),
+                              "length": float(rng.uniform(*CURVE_LENGTH))}
     curve = _curve_edge(cursor, params["radius"], np.deg2rad(params["angle_deg"]),
                         params["left"], n, width)
     straight = _straight_edge(_end_cursor(curve), params["length"], n, width)
@@ -445,7 +446,7 @@ def _intersection_connect(n: int, width: float) -> Connect:
 def _intersection(t_shaped: bool) -> Builder:
     def build(rng: np.random.Generator, cursor: _Cursor, n: int, width: float) -> Built:
         params: dict = {"radius": CORNER_RADIUS}
-        arms = (1, 2, 3)
+        arms: tuple[int, ...] = (1, 2, 3)
         if t_shaped:
             missing = int(rng.integers(1, 4))  # MetaDrive's t_intersection_type 0..2, plus one
             params["missing"] = EXITS[missing - 1]

@@ -38,6 +38,7 @@ def _describe(text: str, *, lo: float | None = None, hi: float | None = None,
               integer: bool = False, read_only: bool = False) -> ParameterDescriptor:
     descriptor = ParameterDescriptor(description=text, read_only=read_only)
     if integer and lo is not None:
+        assert hi is not None  # a range has both ends
         descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
     elif lo is not None:
         descriptor.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
@@ -124,6 +125,7 @@ class SimBridge(Node):
         self.pubs["clock"].publish(Clock(clock=ros_io.to_time(stamp)))
         self.pubs["pose"].publish(ros_io.pose_stamped(frame))
         world = self.sim.env.world
+        assert world is not None  # the stepper resets its env when it is built
         if road:
             self.pubs["road_markers"].publish(markers.road_markers(world, stamp))
         every = self.get_parameter("markers_every").value
@@ -176,13 +178,15 @@ class SimBridge(Node):
         if self.finished:
             return
         if self.mode == "realtime":
-            fresh = (self._latest is not None
-                     and time.monotonic() - self._latest[1] <= self.get_parameter(
+            latest = self._latest
+            fresh = (latest is not None
+                     and time.monotonic() - latest[1] <= self.get_parameter(
                          "cmd_timeout").value)
-            if self._latest is not None and not fresh:
+            if latest is not None and not fresh:
                 self.get_logger().warning("stale command: applying the safe stop",
                                           throttle_duration_sec=2.0)
-            self._advance(self._latest[0].axes if fresh else SAFE_COMMAND.tolist())
+            self._advance(latest[0].axes if latest is not None and fresh
+                          else SAFE_COMMAND.tolist())
             return
         if not self.started:
             if self._matched():

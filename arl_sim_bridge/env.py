@@ -8,7 +8,7 @@ trained here sees identical inputs on ROS. Registered as ``ArlDriving-v0``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -18,6 +18,9 @@ from arl_planner.contract.frame import Frame
 from arl_planner.contract.observation import ObservationLayout, build_observation, default_layout
 from arl_sim_bridge.scenario import ScenarioConfig, load_scenario
 from arl_sim_bridge.world import StepResult, World
+
+if TYPE_CHECKING:
+    from arl_sim_bridge.render import TopDownRenderer
 
 # Training maps come from [0, TRAIN_SEEDS); evaluation uses seeds from EVAL_SEED_START on,
 # which training never sees (MetaDrive's held-out generalisation protocol).
@@ -34,6 +37,7 @@ def validate_action(action: Any) -> np.ndarray:
     check = check_command(action, noun="action", tolerance=1e-6)
     if check.problem is not None:
         raise ValueError(check.problem)
+    assert check.command is not None  # check_command always gives a command without a problem
     return check.command
 
 
@@ -47,7 +51,9 @@ class ArlDrivingEnv(gym.Env):
         overrides: Nested overrides applied to the scenario (e.g. the lateral reward).
     """
 
-    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    # gymnasium's Env annotates its class-level metadata as an instance variable.
+    metadata: ClassVar[dict[str, Any]] = {  # type: ignore[misc]
+        "render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: str | ScenarioConfig = "s1", *,
                  map_seeds: range | list[int] | None = None, render_mode: str | None = None,
@@ -74,7 +80,7 @@ class ArlDrivingEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.world: World | None = None
         self._frame: Frame | None = None
-        self._renderer = None
+        self._renderer: TopDownRenderer | None = None
         self._episode_reward = 0.0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None
@@ -112,10 +118,12 @@ class ArlDrivingEnv(gym.Env):
         """
         if self.world is None:
             raise RuntimeError("last_frame() called before reset()")
+        assert self._frame is not None  # reset() sets both
         return self._frame
 
     def _info(self, frame: Frame, result: StepResult | None) -> dict:
         world = self.world
+        assert world is not None  # called by reset() and step(), once the world exists
         info = {"scenario": self.scenario.name, "map_seed": world.road.seed, "step": world.steps,
                 "route_completion": world.route_completion(), "speed": frame.odom.speed,
                 "episode_reward": self._episode_reward, "outcome": world.outcome}
@@ -158,7 +166,8 @@ class ScenarioMixture(gym.Env):
         overrides: Nested overrides applied to every scenario.
     """
 
-    metadata: ClassVar[dict] = {"render_modes": []}
+    # gymnasium's Env annotates its class-level metadata as an instance variable.
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}  # type: ignore[misc]
 
     def __init__(self, scenarios: Sequence[str], *, map_seeds: range | list[int] | None = None,
                  overrides: dict | None = None) -> None:

@@ -292,11 +292,12 @@ class Junctions:
 
     @staticmethod
     def of(road: BlockMap) -> Junctions:
-        blocks = [b for b, block in enumerate(road.blocks) if block.junction is not None]
+        junctions = {b: block.junction for b, block in enumerate(road.blocks)
+                     if block.junction is not None}
         return Junctions(
-            center=np.array([road.blocks[b].junction.center for b in blocks]).reshape(-1, 2),
-            radius=np.array([road.blocks[b].junction.radius for b in blocks]),
-            span=np.array([road.junction_span(b) for b in blocks]).reshape(
+            center=np.array([j.center for j in junctions.values()]).reshape(-1, 2),
+            radius=np.array([j.radius for j in junctions.values()]),
+            span=np.array([road.junction_span(b) for b in junctions]).reshape(
                 -1, road.lane_count, 2))
 
     def busy(self, boxes: Boxes) -> np.ndarray:
@@ -386,6 +387,7 @@ class ExpertDriver:
         if world is not self._world:  # a new episode
             self._world, self._target, self._decided = world, local.lane, -(10 ** 9)
             self._junctions = Junctions.of(road)
+        assert self._junctions is not None  # set with self._world
         speed = ego.speed
         body = Body(ego.LENGTH / 2, ego.WIDTH / 2, self.margin * min(1.0, (1.0 + speed) / 4.0))
         lookahead = max(self.min_lookahead, self.lookahead_time * speed)

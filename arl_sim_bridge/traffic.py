@@ -22,6 +22,7 @@ O(N log N).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
@@ -265,7 +266,7 @@ class Traffic:
         """Whether each vehicle's coordinate lies on a ramp lane (which ends at ramp_end)."""
         inside = ((self.route_s[:, None] >= self.ramp_start[None, :] - 1.0)
                   & (self.route_s[:, None] < self.ramp_end[None, :]))
-        return inside.any(axis=1)
+        return cast(np.ndarray, inside.any(axis=1))  # along an axis of a 2-D array: an array
 
     def _remove(self, gone: np.ndarray) -> None:
         if not gone.any():

@@ -42,6 +42,8 @@ def _scan(angle_min: float, increment: float, range_max: float, ranges: np.ndarr
 class EgoVehicle(Vehicle):
     """highway-env's kinematic bicycle with the scenario's size and speed limits, no reverse."""
 
+    speed: float  # set by highway-env's Vehicle (untyped); declared for the type checker
+
     def __init__(self, position: np.ndarray, heading: float, *, length: float, width: float,
                  max_speed: float) -> None:
         super().__init__(None, position, heading, 0.0)
@@ -209,9 +211,9 @@ class World:
             return np.zeros(0, dtype=int), np.zeros(0)
         road, k = self.road, local.lane
         reach = (road.lane_width - self.ego.WIDTH) / 2
-        lanes = [k] + ([k - 1] if local.lateral < -reach else []) \
+        candidates = [k] + ([k - 1] if local.lateral < -reach else []) \
             + ([k + 1] if local.lateral > reach else [])
-        lanes = np.array([x for x in lanes if 0 <= x < len(road.route[local.edge].lanes)],
+        lanes = np.array([x for x in candidates if 0 <= x < len(road.route[local.edge].lanes)],
                          dtype=int)
         s, _ = road.lanes.local(road.lane_ids[local.edge][lanes], self.ego.position)
         through = np.minimum(lanes, road.lane_count - 1)
@@ -241,14 +243,15 @@ class World:
         off_lanes = local is None or min(local.left_border, local.right_border) < half_width
         if off_lanes and not self._inside_junction(half_width):
             return "out_of_road"
+        episode = self.scenario.episode
+        timed_out = self.steps >= episode.max_steps or 0 < episode.max_stall_steps <= self.stalled
+        if local is None:  # on a junction's open area, off every route lane: no success here
+            return "timeout" if timed_out else None
         k = min(local.lane, self.road.lane_count - 1)
         if (local.route_s >= self.road.total_length[k] - self.scenario.reward.success_distance
                 and local.lane < self.road.lane_count):
             return "success"
-        episode = self.scenario.episode
-        if self.steps >= episode.max_steps or 0 < episode.max_stall_steps <= self.stalled:
-            return "timeout"
-        return None
+        return "timeout" if timed_out else None
 
     def _inside_junction(self, margin: float) -> bool:
         """Whether the ego, ``margin`` from its centre, is on a junction's open area.
@@ -273,8 +276,8 @@ class World:
     def frame(self) -> Frame:
         """The message contents of the current step, in REP 103."""
         ego, sensors = self.ego, self.scenario.sensors
-        (x, y), yaw = to_rep103(ego.position, ego.heading)
-        yaw = float(yaw)
+        (x, y), rep103_yaw = to_rep103(ego.position, ego.heading)
+        yaw = float(rep103_yaw)
         odom = Odometry(x=float(x), y=float(y), yaw=yaw, speed=float(ego.speed),
                         yaw_rate=float(self.yaw_rate))
         return Frame(stamp_ns=round(self.steps * self.dt * 1e9), odom=odom,

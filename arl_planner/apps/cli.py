@@ -7,6 +7,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 POLICY_HELP = ("checkpoint directory, a shipped policy ('default', 'm1' ... 'm4'), 'baseline' "
                "(pure pursuit on the frames) or 'expert' (the privileged rule-based driver)")
@@ -23,7 +24,7 @@ def _demo(args: argparse.Namespace) -> int:
     env = ArlDrivingEnv(args.scenario, render_mode="rgb_array", overrides=driver.overrides,
                         map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + 200))
     obs, info = env.reset(seed=args.seed)
-    frames = [env.render()]
+    frames: list[Any] = [env.render()]  # rgb arrays (the env renders with rgb_array)
     start = time.perf_counter()
     done = False
     while not done:

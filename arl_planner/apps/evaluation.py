@@ -15,7 +15,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -37,6 +37,7 @@ from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.td3 import TD3
 from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
 from arl_sim_bridge.expert import ExpertDriver
+from arl_sim_bridge.world import World
 
 ADAPTIVE_BUFFER = 200_000
 RULE_DRIVERS = ("baseline", "expert")  # drivers by name; anything else names a checkpoint
@@ -86,7 +87,9 @@ def make_driver(policy: str | Path, *, adaptive: bool = False) -> Driver:
         return Driver("pure-pursuit baseline", lambda env, _obs: baseline.act(env.last_frame()))
     if name == "expert":
         expert = ExpertDriver()
-        return Driver("privileged expert", lambda env, _obs: expert.act(env.world))
+        # Drivers act after reset(), so the world exists (and act() checks that it does).
+        return Driver("privileged expert",
+                      lambda env, _obs: expert.act(cast(World, env.world)))
     path = resolve_policy(policy)
     if adaptive:
         agent, info = load_trainable(path)
@@ -100,10 +103,11 @@ def make_driver(policy: str | Path, *, adaptive: bool = False) -> Driver:
 
 def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
                   progress: bool) -> dict[str, Any]:
-    adaptive = driver.agent is not None
+    agent = driver.agent
+    adaptive = agent is not None
     if adaptive:
         torch.manual_seed(seed)  # the updates' target-policy noise: adaptive runs repeat exactly
-        agent = driver.agent
+        assert driver.info is not None  # an agent comes with its checkpoint's info
         module = AdaptiveModule(driver.info.train_avg_reward)
         buffer = ReplayBuffer(default_layout().size, 2, ADAPTIVE_BUFFER, seed=seed)
     # Evaluate with the reward the policy was trained with (it matters for the adaptive rules).
@@ -126,7 +130,7 @@ def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
                                info_step["route_completion"], np.array(steering),
                                np.array(speed), map_seed=info_step["map_seed"])
         records.append(record)
-        if adaptive:
+        if agent is not None:  # adaptive
             for request in module.observe_episode(record.reward, record.outcome, record.steps):
                 trained = len(buffer) >= agent.config.batch_size
                 if trained:
@@ -137,6 +141,7 @@ def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
             print(f"  {scenario} episode {i + 1}/{episodes}: {record.outcome:13s} "
                   f"reward {record.reward:8.1f}  route {100 * record.route_completion:5.1f} %  "
                   f"{record.steps} steps", file=sys.stderr, flush=True)
+    assert env.world is not None  # after the episodes' reset()
     summary = summarise(records, dt=env.world.dt)
     # Per episode, for comparisons paired on the maps (McNemar's test, bootstraps over maps).
     summary["records"] = [{"map_seed": r.map_seed, "outcome": r.outcome,

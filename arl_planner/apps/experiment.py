@@ -80,6 +80,7 @@ class _RunLog:
         done = self.resumed.total_steps if self.resumed else 0
         append = bool(self.resumed) and episodes.is_file() and evals.is_file()
         if append:
+            assert self.resumed is not None  # append needs it
             count = len(self.resumed.episode_rewards)
             _keep_rows(episodes, lambda row: int(row[0]) < count)
             _keep_rows(evals, lambda row: int(row[0]) <= done)

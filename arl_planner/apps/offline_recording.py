@@ -12,6 +12,7 @@ import torch
 from rclpy.serialization import serialize_message
 
 from arl_planner.bag.bag import BagWriter
+from arl_planner.contract.frame import Frame
 from arl_planner.contract.observation import build_observation, default_layout
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.rl.checkpoint import load_policy
@@ -57,7 +58,7 @@ def _record(path: Path, episodes: int, scenario: str, seed: int, policy: str,
         raw = msg if isinstance(msg, bytes) else serialize_message(msg)
         bag.write(topics[key].name, next(clock), raw)
 
-    def write_frame(frame: object) -> np.ndarray:
+    def write_frame(frame: Frame) -> np.ndarray:
         msgs = ros_io.frame_messages(frame)
         for key in FRAME_TOPICS:
             write(key, getattr(msgs, key))
@@ -65,6 +66,7 @@ def _record(path: Path, episodes: int, scenario: str, seed: int, policy: str,
 
     records: list[EpisodeRecord] = []
     frame = sim.frame
+    assert sim.env.world is not None  # the stepper resets its env when it is built
     write("road_markers", markers.road_markers(sim.env.world, frame.stamp_ns))
     obs = write_frame(frame)
     steering: list[float] = []

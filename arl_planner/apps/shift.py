@@ -16,6 +16,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -153,9 +154,8 @@ def shift_experiment(runs: Path, *, policy: str | Path | None = None, model: str
             log(f"deploy {mode} seed {k}: {episodes} episodes on {deploy}")
             reports[mode].append(_cached(
                 root / "eval" / f"{deploy}-{mode}-seed{k}.json",
-                lambda mode=mode, k=k: evaluate(policy, [deploy], episodes,
-                                                adaptive=mode == "adaptive",
-                                                seed=k * SEED_STRIDE, progress=False)))
+                partial(evaluate, policy, [deploy], episodes, adaptive=mode == "adaptive",
+                        seed=k * SEED_STRIDE, progress=False)))
     result = {"policy": str(policy), "train": train, "deploy": deploy, "episodes": episodes,
               "seeds": seeds, "window": window, **summarise_shift(reports, deploy, window)}
     results = root / "results"

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Final, cast
 
 import yaml
 from mcap.exceptions import McapError
@@ -32,11 +32,12 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 
 from arl_planner.contract.topics import QosSpec
 
-BAG_VERSION = 9
+BAG_VERSION: Final = 9
 RUN_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 """What a bag (run) name may contain."""
 UNSPECIFIED = QosTime(0, 0)  # rmw's "system default" for deadline, lifespan and lease
@@ -121,7 +122,7 @@ class BagWriter:
         """End the current MCAP chunk and hand the file's buffer to the OS: after a crash
         (``kill -9``) the bag is readable up to here. rosbags itself ends a chunk only at 1 MiB.
         """
-        storage = self._writer.storage
+        storage = cast(McapWriter, self._writer.storage)  # opened with StoragePlugin.MCAP
         if storage.chunk.bio.tell():
             storage.close_chunk()
         storage.bio.flush()

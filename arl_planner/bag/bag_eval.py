@@ -82,6 +82,7 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
         key = key_of.get(topic)
         if key is None:
             continue
+        msg: Any
         if key in ros_io.WIRE_KEYS and rec.scan.types[topic] == "nav_msgs/msg/Path":
             msg = raw  # ros_io.frame_from_messages reads the bytes without message objects
         else:

@@ -63,7 +63,8 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
             publishers[topic] = node.create_publisher(msg_class, topic, qos)
         return publishers[topic]
 
-    start_wall = first_log = None
+    start_wall: float | None = None
+    first_log = 0  # the first message's log time [ns], set together with start_wall
     try:
         for topic, msgtype in scan.listed.items():
             if topics is None or topic in topics:

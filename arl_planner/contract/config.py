@@ -110,8 +110,8 @@ def from_dict(cls: type[T], data: Any, where: str) -> T:
     return cls(**values)
 
 
-def _convert(hint: Any, value: Any, f: dataclasses.Field, where: str) -> Any:
-    if dataclasses.is_dataclass(hint):
+def _convert(hint: Any, value: Any, f: dataclasses.Field[Any], where: str) -> Any:
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return from_dict(hint, value, where)
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
@@ -135,7 +135,7 @@ def _convert(hint: Any, value: Any, f: dataclasses.Field, where: str) -> Any:
     return _check_scalar(hint, value, f, where)
 
 
-def _check_scalar(hint: Any, value: Any, f: dataclasses.Field, where: str) -> Any:
+def _check_scalar(hint: Any, value: Any, f: dataclasses.Field[Any], where: str) -> Any:
     meta = f.metadata
     if hint is bool:
         if not isinstance(value, bool):

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import numpy.typing as npt
 
 from arl_planner.contract.config import ConfigError, config_dir, load_yaml
 from arl_planner.contract.frame import Frame
@@ -78,8 +79,9 @@ def default_layout() -> ObservationLayout:
     return result
 
 
-def _check(name: str, array: np.ndarray, shape: tuple[int | None, ...]) -> np.ndarray:
-    array = np.asarray(array, dtype=float)
+def _check(name: str, values: npt.ArrayLike,
+           shape: tuple[int | None, ...]) -> npt.NDArray[np.float64]:
+    array = np.asarray(values, dtype=float)
     if array.ndim != len(shape) or not all(s is None or a == s
                                            for a, s in zip(array.shape, shape, strict=True)):
         expected = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
@@ -89,7 +91,8 @@ def _check(name: str, array: np.ndarray, shape: tuple[int | None, ...]) -> np.nd
     return array
 
 
-def build_observation(frame: Frame, layout: ObservationLayout | None = None) -> np.ndarray:
+def build_observation(frame: Frame,
+                      layout: ObservationLayout | None = None) -> npt.NDArray[np.float32]:
     """Turn one frame into the observation vector (float32, values in [0, 1]).
 
     Args:
@@ -138,5 +141,5 @@ def build_observation(frame: Frame, layout: ObservationLayout | None = None) -> 
                 radius / layout.bend_radius, (direction + 1) / 2,
                 (math.degrees(abs(angle)) / layout.curve_angle_deg + 1) / 2]
 
-    obs = np.concatenate([ego, nav, lidar / layout.lidar_range])
+    obs: npt.NDArray[np.float64] = np.concatenate([ego, nav, lidar / layout.lidar_range])
     return np.clip(obs, 0.0, 1.0).astype(np.float32)

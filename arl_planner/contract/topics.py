@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 from arl_planner.contract.config import ConfigError, config_dir, load_yaml
 
@@ -47,8 +48,10 @@ class QosSpec:
         names = (reliability.lower(), durability.lower(), history.lower())
         defaults = ("reliable", "volatile", "keep_last")
         allowed = (RELIABILITY, DURABILITY, HISTORY)
-        picked = [n if n in ok else d for n, ok, d in zip(names, allowed, defaults, strict=True)]
-        return cls(*picked, depth=max(int(depth), 1))
+        picked_reliability, picked_durability, picked_history = (
+            n if n in ok else d for n, ok, d in zip(names, allowed, defaults, strict=True))
+        return cls(picked_reliability, picked_durability, picked_history,
+                   depth=max(int(depth), 1))
 
 
 @dataclass(frozen=True)
@@ -78,7 +81,7 @@ class Topics:
     services: dict[str, ServiceSpec]
 
     def __getattr__(self, key: str) -> TopicSpec:
-        topics = self.__dict__.get("topics", {})
+        topics: dict[str, TopicSpec] = self.__dict__.get("topics", {})
         if key in topics:
             return topics[key]
         raise AttributeError(f"no topic {key!r}; known: {sorted(topics)}")
@@ -103,7 +106,7 @@ def _type(where: str, value: object, kind: str) -> str:
     return str(value)
 
 
-def parse_topics(data: dict, where: str) -> Topics:
+def parse_topics(data: dict[str, Any], where: str) -> Topics:
     """Validate the mapping read from a topics YAML file.
 
     Raises:

@@ -40,7 +40,9 @@ class AdaptiveConfig:
     def __post_init__(self) -> None:
         for name in ("significant_drop_fraction", "subtle_drop_fraction"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, Real) or not 0.0 < value <= 1.0:
+            # numbers.Real declares no reflected comparison (__gt__); every concrete Real has one.
+            if (isinstance(value, bool) or not isinstance(value, Real)
+                    or not 0.0 < value <= 1.0):  # type: ignore[operator]
                 raise ValueError(f"{name} must be a fraction in (0, 1], got {value!r}")
         for name in ("significant_drop_updates", "subtle_drop_episodes", "subtle_drop_updates",
                      "batch_every_steps", "batch_updates"):

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from arl_planner.contract.frame import Frame
 
@@ -32,7 +33,7 @@ class PurePursuitDriver:
     wheelbase: float = 2.25
     brake_distance: float = 12.0
 
-    def act(self, frame: Frame) -> np.ndarray:
+    def act(self, frame: Frame) -> npt.NDArray[np.float64]:
         """Return ``[steering, throttle]`` in [-1, 1] for one frame."""
         odom = frame.odom
         path = frame.centerline[:, :2]
@@ -50,4 +51,4 @@ class PurePursuitDriver:
         blocked = bool(np.any(lidar.ranges[ahead] < self.brake_distance))
         throttle = -1.0 if blocked else float(np.clip((self.cruise_speed - odom.speed) / 3.0,
                                                       -1.0, 1.0))
-        return np.clip(np.array([steering, throttle]), -1.0, 1.0)
+        return np.clip(np.array([steering, throttle], dtype=np.float64), -1.0, 1.0)

@@ -8,6 +8,7 @@ import math
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -82,7 +83,7 @@ class OnlineLearner:
         return True, (f"started {updates} updates on {len(self.buffer)} transitions "
                       f"(policy version {self.version})")
 
-    def _agent_state(self) -> dict:
+    def _agent_state(self) -> dict[str, Any]:
         agent = self.agent
         return copy.deepcopy({
             "networks": {n: getattr(agent, n).state_dict() for n in NETWORK_FILES},
@@ -90,7 +91,7 @@ class OnlineLearner:
                            for n in ("actor", "critic")},
             "total_it": agent.total_it})
 
-    def _restore(self, state: dict) -> None:
+    def _restore(self, state: dict[str, Any]) -> None:
         agent = self.agent
         for name, weights in state["networks"].items():
             getattr(agent, name).load_state_dict(weights)

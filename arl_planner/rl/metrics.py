@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from arl_planner.contract.outcomes import OUTCOMES
 
@@ -60,18 +62,18 @@ def wilson_interval(successes: int, n: int, z: float = WILSON_Z) -> tuple[float,
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def rolling_success(outcomes: list[str], window: int) -> np.ndarray:
+def rolling_success(outcomes: list[str], window: int) -> npt.NDArray[np.float64]:
     """Success rate over the last ``window`` episodes (fewer at the start), per episode."""
     if window <= 0:
         raise ValueError(f"window must be positive, got {window}")
-    wins = np.cumsum([o == "success" for o in outcomes], dtype=float)
+    wins: npt.NDArray[np.float64] = np.cumsum([o == "success" for o in outcomes], dtype=float)
     ends = np.arange(1, len(wins) + 1)
     starts = np.maximum(ends - window, 0)
-    before = np.concatenate([[0.0], wins])[starts]
+    before: npt.NDArray[np.float64] = np.concatenate([[0.0], wins])[starts]
     return (wins - before) / (ends - starts)
 
 
-def summarise(episodes: list[EpisodeRecord], dt: float = 0.1) -> dict:
+def summarise(episodes: list[EpisodeRecord], dt: float = 0.1) -> dict[str, Any]:
     """Aggregate metrics over episodes.
 
     Returns outcome rates with 95 % Wilson intervals, reward, steering smoothness (mean

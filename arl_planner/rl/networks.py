@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from torch import nn
 
@@ -33,10 +35,11 @@ class Actor(nn.Module):
     ) -> None:
         super().__init__()
         sizes = (state_dim, *hidden, action_dim)
-        self.layers = nn.ModuleList(nn.Linear(i, o) for i, o in itertools.pairwise(sizes))
+        linears = [nn.Linear(i, o) for i, o in itertools.pairwise(sizes)]
+        self.layers = nn.ModuleList(linears)
         # Plain tuples: nn.Module attribute lookups and calls cost more Python time than a
         # one-state matmul. to(), load_state_dict() and deepcopy keep these the module's own.
-        self._params = tuple((layer.weight, layer.bias) for layer in self.layers)
+        self._params = tuple((layer.weight, layer.bias) for layer in linears)
         self.state_dim = state_dim
         self.max_action = float(max_action)
 
@@ -50,7 +53,7 @@ class Actor(nn.Module):
         return torch.addmm(bias, x, weight.t()).tanh_().mul(self.max_action)
 
     @torch.inference_mode()
-    def act(self, state: np.ndarray) -> np.ndarray:
+    def act(self, state: np.ndarray) -> npt.NDArray[np.float32]:
         """Deterministic action(s) for numpy state(s), without autograd bookkeeping.
 
         Args:
@@ -79,7 +82,8 @@ class Actor(nn.Module):
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            return self.forward(x.unsqueeze(0)).cpu().numpy()[0]
+            # Row 0 of a (1, action_dim) float32 array: an array, not a scalar.
+            return cast("npt.NDArray[np.float32]", self.forward(x.unsqueeze(0)).cpu().numpy()[0])
         finally:
             torch.set_num_threads(threads)
 

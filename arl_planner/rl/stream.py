@@ -98,7 +98,7 @@ class TransitionCollector:
         self._trim(self._steps)
         return self._link(stamp_ns)
 
-    def _trim(self, table: OrderedDict) -> None:
+    def _trim(self, table: OrderedDict[int, Any]) -> None:
         while len(table) > self.keep:
             table.popitem(last=False)
 

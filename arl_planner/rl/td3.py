@@ -10,7 +10,7 @@ import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast, overload
 
 import numpy as np
 import torch
@@ -139,7 +139,9 @@ def _adam(params: Iterable[nn.Parameter], lr: float) -> torch.optim.Adam:
 
 
 _INT_OF = {torch.bfloat16: torch.int16, torch.float32: torch.int32}
-_THRESHOLD_BACKWARD = torch.ops.aten.threshold_backward.default
+_THRESHOLD_BACKWARD: Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor] = (
+    torch.ops.aten.threshold_backward.default
+)
 
 
 def _relu_(x: torch.Tensor) -> torch.Tensor:
@@ -199,8 +201,21 @@ class _Mlp:
         """The output layer on the last activations of `forward` (or their `lanes`): in the
         compute dtype, or with `fp32` in float32 from the float32 copy; returned as float32."""
         if fp32:
+            assert self.fp32_output is not None, "fp32=True needs the float32 output copy"
             return torch.bmm(acts[-1][lanes].float(), self.fp32_output[lanes])
         return torch.bmm(acts[-1][lanes], self.weights[-1][lanes]).float()
+
+    @overload
+    def backward(
+        self, acts: list[torch.Tensor], grad: torch.Tensor, lanes: slice = ..., *,
+        weight_grads: bool = ..., input_columns: slice,
+    ) -> torch.Tensor: ...
+
+    @overload
+    def backward(
+        self, acts: list[torch.Tensor], grad: torch.Tensor, lanes: slice = ..., *,
+        weight_grads: bool = ..., input_columns: None = ...,
+    ) -> None: ...
 
     def backward(
         self, acts: list[torch.Tensor], grad: torch.Tensor, lanes: slice = slice(None), *,
@@ -259,7 +274,7 @@ class _ComputeCopies:
     def _actor(self, actor: Actor, name: str, dtype: torch.dtype) -> _Mlp:
         # Each layer stored (1, out, in + 1) like nn.Linear's weight, so the copies are row by row.
         weights, grads = [], []
-        for layer in actor.layers:
+        for layer in cast("Iterable[nn.Linear]", actor.layers):  # Actor's layers are Linear
             fan_out, fan_in = layer.weight.shape
             weights.append(layer.weight.new_empty((1, fan_out, fan_in + 1), dtype=dtype))
             self._pair(self.copies[name], weights[-1][0, :, :fan_in], layer.weight)
@@ -276,7 +291,7 @@ class _ComputeCopies:
         heads = critic.n_heads
 
         def copy(layer: int, kind: torch.dtype) -> torch.Tensor:
-            weight = critic.weights[layer]
+            weight: torch.Tensor = critic.weights[layer]
             fan_in = weight.shape[1]
             out = weight.new_empty((2 * heads, fan_in + 1, weight.shape[2]), dtype=kind)
             for name, module, lanes in (("critic", critic, slice(None, heads)),
@@ -348,10 +363,10 @@ class TD3:
         self.critic_optimizer = _adam(self.critic.parameters(), self.config.lr)
         self.total_it = 0
 
-        self._online_params = list(self.actor.parameters()) + list(self.critic.parameters())
-        self._target_params = list(self.actor_target.parameters()) + list(
-            self.critic_target.parameters()
-        )
+        self._online_params: list[torch.Tensor] = [*self.actor.parameters(),
+                                                    *self.critic.parameters()]
+        self._target_params: list[torch.Tensor] = [*self.actor_target.parameters(),
+                                                    *self.critic_target.parameters()]
         self._compute = _ComputeCopies(self, _COMPUTE_DTYPES[self.config.precision])
 
     def _check_batch(self, batch: tuple[torch.Tensor, ...], batch_size: int) -> None:

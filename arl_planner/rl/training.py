@@ -133,7 +133,7 @@ def evaluate_policy(
     return float(np.mean(rewards)), float(np.mean(lengths))
 
 
-def _generator_state(rng: np.random.Generator) -> dict[str, Any]:
+def _generator_state(rng: np.random.Generator) -> Mapping[str, Any]:
     return rng.bit_generator.state
 
 
@@ -310,6 +310,7 @@ class TrainingLoop:
             if not self.train_every_episode and t >= self.start_timesteps:
                 agent.train(buffer, 1)
             if self.eval_freq is not None and (t + 1) % self.eval_freq == 0:
+                assert self.eval_env is not None  # __init__ refuses eval_freq without eval_env
                 avg_reward, avg_steps = evaluate_policy(
                     agent, self.eval_env, self.eval_episodes, self.seed + _EVAL_SEED
                 )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Callable, MutableMapping
+from typing import TypeVar
 
 import rclpy
 from rclpy.context import Context
@@ -14,6 +15,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from arl_planner.contract.config import ConfigError
+
+_NodeT = TypeVar("_NodeT", bound=Node)
 
 DISCOVERY_RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 SAFE_DISCOVERY = "LOCALHOST"
@@ -55,8 +58,8 @@ def _spin(node: Node, executor: Executor) -> None:
                                     throttle_duration_sec=1.0)
 
 
-def run_node(name: str, make: Callable[[], Node], args: list[str] | None = None,
-             spin: Callable[[Node, Executor], None] = _spin, ros_signals: bool = True) -> None:
+def run_node(name: str, make: Callable[[], _NodeT], args: list[str] | None = None,
+             spin: Callable[[_NodeT, Executor], None] = _spin, ros_signals: bool = True) -> None:
     """Create a node with ``make`` and spin it until shutdown.
 
     Args:

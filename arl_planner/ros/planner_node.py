@@ -4,6 +4,8 @@ shared observation, publishes ``/arl/cmd``, learns from the stream and serves ``
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +42,7 @@ from arl_planner.rl.checkpoint import CheckpointError, load_policy, load_trainab
 from arl_planner.rl.learner import OnlineLearner
 from arl_planner.rl.networks import Actor
 from arl_planner.rl.policy import resolve_policy
-from arl_planner.rl.stream import FrameAssembler, TransitionCollector
+from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 from arl_planner.ros import ros_io
 from arl_planner.ros.node_main import run_node
 
@@ -174,7 +176,7 @@ class Planner(LifecycleNode):
         for key in FRAME_TOPICS:
             self._entities.append(self.create_subscription(
                 MSG_TYPES[key], self.topics.topics[key].name,
-                lambda msg, key=key: self._on_part(key, msg), qos[key],
+                partial(self._on_part, key), qos[key],
                 raw=key in ros_io.WIRE_KEYS, **ros_io.HOT_PATH_SUB))
         self._entities.append(self.create_subscription(
             DiagnosticArray, self.topics.episode_step.name, self._on_step, qos["episode_step"],
@@ -218,9 +220,10 @@ class Planner(LifecycleNode):
         return super().on_error(state)
 
     def _destroy_entities(self) -> None:
-        destroy = {LifecyclePublisher: self.destroy_lifecycle_publisher,
-                   Subscription: self.destroy_subscription, Service: self.destroy_service,
-                   Timer: self.destroy_timer}
+        destroy: dict[type[Any], Callable[[Any], object]] = {
+            LifecyclePublisher: self.destroy_lifecycle_publisher,
+            Subscription: self.destroy_subscription, Service: self.destroy_service,
+            Timer: self.destroy_timer}
         for entity in self._entities:
             next(f for kind, f in destroy.items() if isinstance(entity, kind))(entity)
         self._entities = []
@@ -311,7 +314,7 @@ class Planner(LifecycleNode):
         except ValueError as exc:  # one bad report loses its transition, nothing else
             self.get_logger().warning(f"dropped a step report: {exc}", throttle_duration_sec=1.0)
 
-    def _learn(self, transition: object) -> None:
+    def _learn(self, transition: Transition | None) -> None:
         if transition is not None and self.learner is not None:
             self.learner.add(transition)
 
@@ -331,6 +334,7 @@ class Planner(LifecycleNode):
             self.assembler.discard_up_to(stamp)
             self._safe(stamp, f"no complete frame for {timeout} s: missing {missing}")
         else:
+            assert self._last_stamp is not None  # with neither, it returned above
             self._safe(self._last_stamp, f"no frame for {timeout} s: inputs stopped arriving")
 
     # --- learning --------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -37,8 +37,18 @@ BASE_FRAME = "base_link"
 _NUDGES = (0, 1, -1, 2, -2, 3, -3, 4, -4)
 
 
-HOT_PATH_PUB = {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)}
-HOT_PATH_SUB = {"event_callbacks": SubscriptionEventCallbacks(use_default_callbacks=False)}
+class _PublisherOptions(TypedDict):
+    event_callbacks: PublisherEventCallbacks
+
+
+class _SubscriptionOptions(TypedDict):
+    event_callbacks: SubscriptionEventCallbacks
+
+
+HOT_PATH_PUB: _PublisherOptions = {
+    "event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)}
+HOT_PATH_SUB: _SubscriptionOptions = {
+    "event_callbacks": SubscriptionEventCallbacks(use_default_callbacks=False)}
 """Keyword arguments of the bridge's and the planner's publishers and subscriptions: without
 rclpy's default QoS-event handlers (incompatible-QoS and -type warnings). Each handler is a
 waitable that the executor adds to its wait set on every wake-up, in Python: dropping them cuts
