@@ -10,24 +10,11 @@ from arl_planner.apps.experiment import train_model
 from arl_planner.apps.models import load_model
 from arl_planner.rl.td3 import TD3
 
-TINY = """
-name: tiny
-description: a few hundred steps on the straight road
-training: adaptive
-steps: 400
-lateral_reward: true
-scenario: straight
-start_timesteps: 100
-eval_freq: 200
-eval_episodes: 1
-td3: {hidden: [16, 16], batch_size: 32}
-"""
-
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def run(tmp_path_factory, tiny_model):
     root = tmp_path_factory.mktemp("run")
-    (root / "tiny.yaml").write_text(TINY)
+    tiny_model(root / "tiny.yaml")
     model = load_model(root / "tiny.yaml")
     summary = train_model(model, root / "out", threads=1, command=["arl", "train", "tiny"])
     return root, model, summary

@@ -11,22 +11,9 @@ from arl_planner.apps.cli import main
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.models import load_model
 
-TINY = """
-name: tiny
-description: a few hundred steps on the straight road
-training: adaptive
-steps: 300
-lateral_reward: true
-scenario: straight
-start_timesteps: 100
-eval_freq: 300
-eval_episodes: 1
-td3: {hidden: [16, 16], batch_size: 32}
-"""
 
-
-def test_deploys_both_arms_on_the_same_maps_and_reuses_them(tmp_path, capsys):
-    (tmp_path / "tiny.yaml").write_text(TINY)
+def test_deploys_both_arms_on_the_same_maps_and_reuses_them(tmp_path, capsys, tiny_model):
+    tiny_model(tmp_path / "tiny.yaml", steps=300, eval_freq=300)
     train_model(load_model(tmp_path / "tiny.yaml"), tmp_path / "tiny", threads=1)
     args = ["shift", "--policy", str(tmp_path / "tiny" / "last"), "--deploy", "straight",
             "--seeds", "2", "--episodes", "4", "--window", "2", "--runs", str(tmp_path),
