@@ -14,6 +14,9 @@ FAILURE_OUTCOMES = frozenset(outcomes.FAILURE_OUTCOMES)
 """Episode outcomes that count as failures (the significant-drop rule fires on them)."""
 EPISODE_OUTCOMES = frozenset(outcomes.OUTCOMES)
 """Every outcome the bridge reports on /arl/episode/outcome."""
+MAX_BATCH_CYCLES = 10
+"""Batch-cycle requests one episode can queue: a real episode (at most the scenario's 10 000
+steps) crosses one or two multiples; a report of 1e8 steps must not queue 10 000 sessions."""
 
 
 @dataclass(frozen=True)
@@ -122,7 +125,8 @@ class AdaptiveModule:
 
         Returns:
             The requests that fired, in rule order (significant, subtle, then one batch-cycle
-            request per multiple of `batch_every_steps` crossed); empty when none fired.
+            request per multiple of `batch_every_steps` crossed, at most `MAX_BATCH_CYCLES`
+            of them); empty when none fired.
 
         Raises:
             ValueError: for a non-finite reward, an unknown outcome or negative steps.
@@ -161,11 +165,17 @@ class AdaptiveModule:
 
         before, self._total_steps = self._total_steps, self._total_steps + steps
         period = cfg.batch_every_steps
-        for multiple in range(before // period + 1, self._total_steps // period + 1):
+        crossed = range(before // period + 1, self._total_steps // period + 1)
+        for multiple in crossed[:MAX_BATCH_CYCLES]:
             requests.append(TrainingRequest(
                 "batch_cycle", cfg.batch_updates,
                 f"cumulative steps reached {multiple * period} (now {self._total_steps})",
             ))
+        if len(crossed) > MAX_BATCH_CYCLES:  # an absurd step count must not queue hours
+            last = requests.pop()
+            requests.append(TrainingRequest(
+                last.rule, last.updates, f"{last.reason}; {len(crossed) - MAX_BATCH_CYCLES} "
+                f"more multiples of {period} crossed by this one episode are not queued"))
 
         self._average = (average + reward) / 2.0
         self._episodes += 1

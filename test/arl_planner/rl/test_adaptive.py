@@ -155,3 +155,14 @@ def test_config_validation(overrides: dict, message: str) -> None:
 def test_training_average_must_be_finite() -> None:
     with pytest.raises(ValueError, match="train_avg_reward must be a finite number, got inf"):
         AdaptiveModule(float("inf"))
+
+
+def test_one_absurd_episode_queues_a_bounded_number_of_batch_cycles() -> None:
+    from arl_planner.rl.adaptive import MAX_BATCH_CYCLES
+
+    module = AdaptiveModule(100.0)
+    requests = module.observe_episode(100.0, "success", 100_000_000)
+    cycles = [r for r in requests if r.rule == "batch_cycle"]
+    assert len(cycles) == MAX_BATCH_CYCLES == 10
+    assert cycles[-1].reason.endswith("9990 more multiples of 10000 crossed by this one episode "
+                                      "are not queued")
