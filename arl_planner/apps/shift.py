@@ -25,7 +25,15 @@ import torch
 
 from arl_planner.apps.evaluation import evaluate
 from arl_planner.apps.experiment import train_model
-from arl_planner.apps.reproduce import CHECKPOINT, MODES, _cached, _write_json, mcnemar_p, run_model
+from arl_planner.apps.reproduce import (
+    CHECKPOINT,
+    MODES,
+    _cached,
+    _successes,
+    _write_json,
+    mcnemar_p,
+    run_model,
+)
 from arl_planner.bag.plots import pyplot
 from arl_planner.rl.checkpoint import read_policy_info
 from arl_planner.rl.metrics import rolling_success
@@ -59,11 +67,8 @@ def summarise_shift(reports: dict[str, list[dict]], deploy: str, window: int) ->
         }
     test = None
     if set(MODES) <= set(reports):
-        pairs = [(a["outcome"] == "success", b["outcome"] == "success")
-                 for ra, rb in zip(reports["static"], reports["adaptive"], strict=True)
-                 for a, b in zip(ra["scenarios"][deploy]["records"],
-                                 rb["scenarios"][deploy]["records"], strict=True)]
-        only_static, only_adaptive, p = mcnemar_p([a for a, _ in pairs], [b for _, b in pairs])
+        only_static, only_adaptive, p = mcnemar_p(_successes(reports["static"], deploy),
+                                                  _successes(reports["adaptive"], deploy))
         test = {"only_static": only_static, "only_adaptive": only_adaptive, "p": p}
     return {"arms": arms, "test": test}
 

@@ -17,7 +17,7 @@ from typing import Any
 
 from arl_planner.bag.bag import check_run_name, default_run_name
 from arl_planner.contract.config import config_dir
-from arl_planner.ros.node_main import DISCOVERY_RANGE, default_discovery
+from arl_planner.ros.node_main import default_discovery
 
 RECORDER = ("arl_recorder", "arl_planner.bag.recorder_node", "arl_recorder.yaml")
 NODES = (("sim_bridge", "arl_sim_bridge.bridge_node", "sim_bridge.yaml"),
@@ -179,7 +179,6 @@ def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
                 for s in (signal.SIGINT, signal.SIGTERM)}
     outcomes: list[dict[str, str]] = []
     start = time.monotonic()
-    os.environ[DISCOVERY_RANGE] = env[DISCOVERY_RANGE]
     context = own_context(domain)
     # Subscribe before the nodes start, so that discovery is done before the first outcome.
     node = rclpy.create_node("arl_stack", context=context)
@@ -336,15 +335,14 @@ def retrain(domain_id: int, *, updates: int | None = None, timeout: float = 10.0
                 raise TimeoutError(f"service {name} did not answer within {timeout} s")
             return future.result()
 
-        def result(success: bool, message: str, **extra: Any) -> dict[str, Any]:
-            return {"success": success, "message": message, **extra}
-
         if updates is not None:
             param = Parameter("retrain.updates", Parameter.Type.INTEGER, updates)
             answer = call(SetParameters, topics.services["planner_set_parameters"].name,
                           SetParameters.Request(parameters=[param.to_parameter_msg()])).results[0]
             if not answer.successful:
-                return result(False, f"retrain.updates {updates} refused: {answer.reason}")
+                return {"success": False,
+                        "message": f"retrain.updates {updates} refused: {answer.reason}"}
+
         def fingerprint(status: dict[str, str]) -> tuple[str | None, ...]:
             return tuple(status.get(k) for k in ("policy_version", "last_session",
                                                  "updates_done"))
@@ -357,7 +355,7 @@ def retrain(domain_id: int, *, updates: int | None = None, timeout: float = 10.0
         start = time.monotonic()
         response = call(Trigger, topics.services["retrain"].name, Trigger.Request())
         if not response.success:
-            return result(False, str(response.message))
+            return {"success": False, "message": str(response.message)}
         # The planner publishes its status as the session starts and as it ends.
         deadline = start + session_timeout
         while time.monotonic() < deadline:
@@ -367,10 +365,11 @@ def retrain(domain_id: int, *, updates: int | None = None, timeout: float = 10.0
                     any(s.get("training_state") == "training" for s in new)
                     or fingerprint(new[-1]) != before):
                 last = new[-1]
-                return result(last.get("training_state") == "idle", last.get("last_session", ""),
-                              policy_version=int(last.get("policy_version", -1)),
-                              updates_done=int(last.get("updates_done", 0)),
-                              seconds=round(time.monotonic() - start, 3))
+                return {"success": last.get("training_state") == "idle",
+                        "message": last.get("last_session", ""),
+                        "policy_version": int(last.get("policy_version", -1)),
+                        "updates_done": int(last.get("updates_done", 0)),
+                        "seconds": round(time.monotonic() - start, 3)}
         raise TimeoutError(f"the training session did not end within {session_timeout} s")
     finally:
         rclpy.try_shutdown(context=context)

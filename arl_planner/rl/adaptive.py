@@ -166,16 +166,15 @@ class AdaptiveModule:
         before, self._total_steps = self._total_steps, self._total_steps + steps
         period = cfg.batch_every_steps
         crossed = range(before // period + 1, self._total_steps // period + 1)
-        for multiple in crossed[:MAX_BATCH_CYCLES]:
+        queued = crossed[:MAX_BATCH_CYCLES]  # an absurd step count must not queue hours
+        for multiple in queued:
+            left = len(crossed) - len(queued) if multiple == queued[-1] else 0
             requests.append(TrainingRequest(
                 "batch_cycle", cfg.batch_updates,
-                f"cumulative steps reached {multiple * period} (now {self._total_steps})",
+                f"cumulative steps reached {multiple * period} (now {self._total_steps})"
+                + (f"; {left} more multiples of {period} crossed by this one episode are not "
+                   "queued" if left else ""),
             ))
-        if len(crossed) > MAX_BATCH_CYCLES:  # an absurd step count must not queue hours
-            last = requests.pop()
-            requests.append(TrainingRequest(
-                last.rule, last.updates, f"{last.reason}; {len(crossed) - MAX_BATCH_CYCLES} "
-                f"more multiples of {period} crossed by this one episode are not queued"))
 
         self._average = (average + reward) / 2.0
         self._episodes += 1
