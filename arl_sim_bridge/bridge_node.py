@@ -83,8 +83,10 @@ class SimBridge(Node):
         self.mode = param("mode").value
         self.sim = Stepper(param("scenario").value, param("seed").value)
         self.topics = default_topics()
+        # Deep writer histories: in lockstep a recorder that stalls for a moment falls behind
+        # by more than a topic's depth of frames, which keep_last would overwrite.
         self.pubs = {key: self.create_publisher(ros_io.message_type(spec.type), spec.name,
-                                                ros_io.qos_profile(spec.qos),
+                                                ros_io.writer_profile(spec.qos),
                                                 **ros_io.HOT_PATH_PUB)
                      for key, spec in self.topics.topics.items()
                      if key not in NOT_PUBLISHED}

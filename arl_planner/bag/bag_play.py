@@ -56,11 +56,8 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                 return None
             spec = known[topic].qos if topic in known else QosSpec(  # rclpy's default
                 "reliable", "volatile", "keep_last", 10)
-            # Volatile topics keep a replayed burst; latched ones keep their own depth, so that
-            # a late subscriber gets the latest few, not a thousand stale ones.
-            qos = ros_io.qos_profile(spec, min_depth=ros_io.BURST_DEPTH
-                                     if spec.durability == "volatile" else 1)
-            publishers[topic] = node.create_publisher(msg_class, topic, qos)
+            publishers[topic] = node.create_publisher(msg_class, topic,
+                                                      ros_io.writer_profile(spec))
         return publishers[topic]
 
     start_wall: float | None = None

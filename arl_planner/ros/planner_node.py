@@ -149,8 +149,9 @@ class Planner(LifecycleNode):
         self._watchdog_fired = False
         self._logged_at = 0.0
         qos = self._qos
-        self.cmd_pub = self.create_lifecycle_publisher(Joy, self.topics.cmd.name, qos["cmd"],
-                                                       **ros_io.HOT_PATH_PUB)
+        self.cmd_pub = self.create_lifecycle_publisher(  # deep: the recorder may lag
+            Joy, self.topics.cmd.name, ros_io.writer_profile(self.topics.cmd.qos),
+            **ros_io.HOT_PATH_PUB)
         self.status_pub = self.create_lifecycle_publisher(
             DiagnosticArray, self.topics.planner_status.name, qos["planner_status"])
         self.obs_pub = self.create_lifecycle_publisher(

@@ -70,6 +70,14 @@ def qos_profile(spec: QosSpec, min_depth: int = 1) -> QoSProfile:
                       history=HistoryPolicy[names["history"]])
 
 
+def writer_profile(spec: QosSpec) -> QoSProfile:
+    """A writer's profile that drops no burst for a reliable reader that lags (the recorder
+    behind a lockstep bridge, a subscriber behind the bag player): volatile topics keep
+    ``BURST_DEPTH`` samples; latched ones keep their own depth, which is what a late joiner
+    receives (the latest few, not a thousand stale ones)."""
+    return qos_profile(spec, min_depth=BURST_DEPTH if spec.durability == "volatile" else 1)
+
+
 def qos_spec(profile: QoSProfile) -> QosSpec:
     """The :class:`~arl_planner.contract.topics.QosSpec` of an rclpy profile (the inverse of
     :func:`qos_profile` for the policies the stack uses)."""

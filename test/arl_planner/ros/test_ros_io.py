@@ -121,3 +121,14 @@ def test_qos_specs_round_trip_through_rclpy_and_rosbags() -> None:
             *spec.policy_names().values(), spec.depth)
     # Policies the stack does not use read as the rmw defaults of their kind.
     assert qos_spec(QoSProfile(depth=0)) == QosSpec("reliable", "volatile", "keep_last", 1)
+
+
+def test_writer_profiles_keep_a_burst_on_volatile_topics_only() -> None:
+    from arl_planner.ros import ros_io
+
+    topics = default_topics()
+    odom, road = topics.odom.qos, topics.road_markers.qos
+    assert odom.durability == "volatile" and road.durability == "transient_local"
+    assert ros_io.writer_profile(odom).depth == ros_io.BURST_DEPTH
+    assert ros_io.writer_profile(road).depth == road.depth  # what a late joiner gets
+    assert ros_io.writer_profile(odom).reliability == ros_io.qos_profile(odom).reliability
