@@ -27,10 +27,12 @@ Each step, in highway-env's frame (y down, headings clockwise, lateral offsets >
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import dataclasses
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from arl_planner.contract.config import Config, field
 from arl_sim_bridge.block_map import BlockMap
 from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH
 from arl_sim_bridge.world import EgoVehicle, World
@@ -40,26 +42,15 @@ BEHIND = 40.0          # corridor length behind the ego, where followers are loo
 FREE_GAP = np.inf      # the gap of an empty lane
 
 
-def _require_positive(owner: object, names: tuple[str, ...]) -> None:
-    """Refuse a parameter that is not a positive number, naming it and its value."""
-    for name in names:
-        value = getattr(owner, name)
-        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0):
-            raise ValueError(f"{type(owner).__name__}.{name} is {value!r}, expected a positive "
-                             "number")
-
-
 @dataclass(frozen=True)
-class Idm:
+class Idm(Config):
     """Intelligent Driver Model parameters of the ego (gaps bumper to bumper)."""
 
-    time_headway: float = 1.0       # [s]
-    jam_gap: float = 9.0            # gap at a standstill; room to steer round a stopped car [m]
-    comfort_braking: float = 3.0    # [m/s^2]
-    delta: float = 4.0
-
-    def __post_init__(self) -> None:
-        _require_positive(self, ("time_headway", "jam_gap", "comfort_braking", "delta"))
+    time_headway: float = field(default=1.0, gt=0.0, doc="desired time gap [s]")
+    jam_gap: float = field(default=9.0, gt=0.0,
+                           doc="gap at a standstill; room to steer round a stopped car [m]")
+    comfort_braking: float = field(default=3.0, gt=0.0, doc="comfortable deceleration [m/s^2]")
+    delta: float = field(default=4.0, gt=0.0, doc="acceleration exponent")
 
     def acceleration(self, speed: float, desired: float, max_acceleration: float,
                      gap: np.ndarray, leader_speed: np.ndarray) -> np.ndarray:
@@ -327,57 +318,55 @@ class Junctions:
 
 
 @dataclass
-class ExpertDriver:
+class ExpertDriver(Config):
     """Privileged rule-based driver (not learned): ``act(world)`` gives ``[steering, throttle]``.
 
-    Attributes:
-        idm: The ego's car-following model.
-        lateral_acceleration: Comfortable lateral acceleration in bends [m/s^2].
-        lookahead_time: Pure pursuit lookahead per m/s of speed [s].
-        min_lookahead: Shortest lookahead; long enough that a one-lane change stays within the
-            steering limit [m].
-        change_threshold: Acceleration gain a lane change must bring (MOBIL's threshold) [m/s^2].
-        cooldown: Time after deciding a lane change before the next decision [s].
-        junction_clearance: No lane change starts inside a junction, or this many lookaheads
-            before one, while cross traffic is in it or predicted there (the lanes there cross
-            its paths). The ego also waits at a junction's entry while it is so busy, so that
-            it need not stop inside.
-        safe_braking: The most a new follower, or the ego behind its new leader, may have to
-            brake for a lane change to start [m/s^2]; twice that aborts one under way.
-        safe_gap: Least bumper gap ahead and behind in the target lane [m].
-        reaction_time: A new follower's reaction time (adds its speed times this to its gap) [s].
-        margin: Lateral clearance kept to other boxes when moving; it shrinks to a quarter at a
-            standstill, so that the ego can creep round a box it stopped close to [m].
-        horizon: How far ahead in time other vehicles are predicted [s].
-        creep_speed: Least ego speed assumed in the prediction, so a stopped ego waits for a
-            crossing vehicle instead of starting into it [m/s].
-    """
+    Its parameters are validated on construction (:class:`Config`); each field's ``doc``
+    says what it does."""
 
-    idm: Idm = field(default_factory=Idm)
-    lateral_acceleration: float = 3.0
-    lookahead_time: float = 0.8
-    min_lookahead: float = 6.0
-    change_threshold: float = 0.3
-    cooldown: float = 3.0
-    junction_clearance: float = 3.0
-    safe_braking: float = 2.0
-    safe_gap: float = 2.0
-    reaction_time: float = 0.5
-    margin: float = 0.3
-    horizon: float = 3.0
-    creep_speed: float = 2.0
-    _world: World | None = field(default=None, init=False, repr=False)
-    _target: int = field(default=0, init=False, repr=False)
-    _decided: int = field(default=-(10 ** 9), init=False, repr=False)
-    _junctions: Junctions | None = field(default=None, init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        _require_positive(self, ("lateral_acceleration", "lookahead_time", "min_lookahead",
-                                 "change_threshold", "cooldown", "junction_clearance",
-                                 "safe_braking", "safe_gap",
-                                 "reaction_time", "margin", "horizon", "creep_speed"))
-        if not isinstance(self.idm, Idm):
-            raise ValueError(f"ExpertDriver.idm is {self.idm!r}, expected an Idm")
+    idm: Idm = field(default_factory=Idm, doc="the ego's car-following model")
+    lateral_acceleration: float = field(default=3.0, gt=0.0,
+                                        doc="comfortable lateral acceleration in bends [m/s^2]")
+    lookahead_time: float = field(default=0.8, gt=0.0,
+                                  doc="pure pursuit lookahead per m/s of speed [s]")
+    min_lookahead: float = field(
+        default=6.0, gt=0.0,
+        doc="shortest lookahead; long enough that a one-lane change stays within the steering "
+            "limit [m]")
+    change_threshold: float = field(
+        default=0.3, gt=0.0,
+        doc="acceleration gain a lane change must bring (MOBIL's threshold) [m/s^2]")
+    cooldown: float = field(default=3.0, gt=0.0,
+                            doc="time after deciding a lane change before the next decision [s]")
+    junction_clearance: float = field(
+        default=3.0, gt=0.0,
+        doc="no lane change starts inside a junction, or this many lookaheads before one, "
+            "while cross traffic is in it or predicted there (the lanes there cross its "
+            "paths). The ego also waits at a junction's entry while it is so busy, so that it "
+            "need not stop inside.")
+    safe_braking: float = field(
+        default=2.0, gt=0.0,
+        doc="the most a new follower, or the ego behind its new leader, may have to brake for "
+            "a lane change to start [m/s^2]; twice that aborts one under way")
+    safe_gap: float = field(default=2.0, gt=0.0,
+                            doc="least bumper gap ahead and behind in the target lane [m]")
+    reaction_time: float = field(
+        default=0.5, gt=0.0,
+        doc="a new follower's reaction time (adds its speed times this to its gap) [s]")
+    margin: float = field(
+        default=0.3, gt=0.0,
+        doc="lateral clearance kept to other boxes when moving; it shrinks to a quarter at a "
+            "standstill, so that the ego can creep round a box it stopped close to [m]")
+    horizon: float = field(default=3.0, gt=0.0,
+                           doc="how far ahead in time other vehicles are predicted [s]")
+    creep_speed: float = field(
+        default=2.0, gt=0.0,
+        doc="least ego speed assumed in the prediction, so a stopped ego waits for a crossing "
+            "vehicle instead of starting into it [m/s]")
+    _world: World | None = dataclasses.field(default=None, init=False, repr=False)
+    _target: int = dataclasses.field(default=0, init=False, repr=False)
+    _decided: int = dataclasses.field(default=-(10 ** 9), init=False, repr=False)
+    _junctions: Junctions | None = dataclasses.field(default=None, init=False, repr=False)
 
     def act(self, world: World) -> np.ndarray:
         """Return ``[steering, throttle]`` in [-1, 1] (REP 103: positive steers left)."""

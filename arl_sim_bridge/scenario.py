@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Literal
 
 from arl_planner.contract.config import (
+    Config,
     ConfigError,
     config_dir,
     field,
@@ -21,12 +22,13 @@ BLOCK_TYPES = ("Straight", "Curve", "InRamp", "OutRamp", "Intersection", "TInter
 
 
 @dataclass(frozen=True)
-class MapConfig:
+class MapConfig(Config):
     """The procedural road."""
 
     n_blocks: int = field(doc="blocks after the straight spawn block", ge=1, le=30)
-    block_types: tuple[str, ...] = field(doc="block types to draw from", choices=BLOCK_TYPES)
-    block_probabilities: dict = field(doc="draw weight per block type")
+    block_types: tuple[str, ...] = field(doc="block types to draw from", choices=BLOCK_TYPES,
+                                         nonempty=True)
+    block_probabilities: dict[str, float] = field(doc="draw weight per block type", ge=0.0)
     lanes: int | Literal["random"] = field(doc="lane count, 2..3, or random", ge=1, le=4)
     lane_width: float | Literal["random"] = field(doc="lane width [m] or random",
                                                   ge=2.5, le=5.0)
@@ -36,7 +38,7 @@ class MapConfig:
 
 
 @dataclass(frozen=True)
-class TrafficConfig:
+class TrafficConfig(Config):
     """IDM traffic."""
 
     density: float = field(doc="fraction of spawn slots filled", ge=0.0, le=1.0)
@@ -61,7 +63,7 @@ class TrafficConfig:
 
 
 @dataclass(frozen=True)
-class ObjectConfig:
+class ObjectConfig(Config):
     """Static objects that make a crash with an object possible."""
 
     broken_down_per_block: float = field(doc="probability of a broken-down car per block",
@@ -71,7 +73,7 @@ class ObjectConfig:
 
 
 @dataclass(frozen=True)
-class EgoConfig:
+class EgoConfig(Config):
     """The controlled car."""
 
     max_speed_kmh: float = field(doc="top speed [km/h]", gt=0.0, le=300.0)
@@ -84,7 +86,7 @@ class EgoConfig:
 
 
 @dataclass(frozen=True)
-class SensorConfig:
+class SensorConfig(Config):
     """Lidar, side detector and route publishing."""
 
     lidar_beams: int = field(doc="lidar beams over 360 degrees", ge=4, le=720)
@@ -95,7 +97,7 @@ class SensorConfig:
 
 
 @dataclass(frozen=True)
-class RewardConfig:
+class RewardConfig(Config):
     """Reward terms (docs/paper_notes.md: dense reward, terminal rewards replace it)."""
 
     driving: float = field(doc="c1: reward per metre of progress")
@@ -110,7 +112,7 @@ class RewardConfig:
 
 
 @dataclass(frozen=True)
-class EpisodeConfig:
+class EpisodeConfig(Config):
     """Episode length and control rate."""
 
     max_steps: int = field(doc="steps before a timeout", ge=1)
@@ -120,7 +122,7 @@ class EpisodeConfig:
 
 
 @dataclass(frozen=True)
-class ScenarioConfig:
+class ScenarioConfig(Config):
     """A whole scenario: map, traffic, objects, ego, sensors, reward and episode settings."""
 
     name: str = field(doc="scenario name")
@@ -134,12 +136,11 @@ class ScenarioConfig:
     reward: RewardConfig = field(doc="reward terms")
     episode: EpisodeConfig = field(doc="episode settings")
 
-    def __post_init__(self) -> None:
-        if not self.map.block_types:
-            raise ConfigError(f"scenario {self.name}: map.block_types is empty")
+    def cross_check(self) -> None:
+        """Every block type that can be drawn has a positive weight."""
         for kind in self.map.block_types:
             weight = self.map.block_probabilities.get(kind)
-            if not isinstance(weight, (int, float)) or isinstance(weight, bool) or weight <= 0:
+            if weight is None or weight <= 0:
                 raise ConfigError(
                     f"scenario {self.name}: map.block_probabilities.{kind} is {weight!r}, "
                     "expected a positive number for every type in map.block_types")

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Literal
 
 from arl_planner.contract.config import (
-    ConfigError,
+    Config,
     config_dir,
     field,
     from_dict,
@@ -19,7 +19,7 @@ from arl_planner.rl.td3 import TD3Config
 
 
 @dataclass(frozen=True)
-class ModelConfig:
+class ModelConfig(Config):
     """How one model variant is trained (the paper's M1-M4 and your own)."""
 
     name: str = field(doc="model name")
@@ -44,10 +44,7 @@ class ModelConfig:
 
     def td3_config(self) -> TD3Config:
         """The TD3 hyper-parameters: ``TD3Config`` defaults with this model's overrides."""
-        try:
-            return TD3Config.from_dict(self.td3)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"model {self.name}: td3: {exc}") from exc
+        return TD3Config.from_dict(self.td3, f"model {self.name}: td3")
 
 
 def load_model(name_or_path: str | Path, overrides: dict | None = None) -> ModelConfig:

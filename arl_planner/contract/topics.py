@@ -10,7 +10,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
-from arl_planner.contract.config import ConfigError, config_dir, load_yaml
+from arl_planner.contract.config import (
+    Config,
+    ConfigError,
+    config_dir,
+    field,
+    from_dict,
+    load_yaml,
+)
 
 RELIABILITY = ("reliable", "best_effort")
 DURABILITY = ("volatile", "transient_local")
@@ -24,15 +31,19 @@ FRAME_TOPICS = ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_appli
 """The topics whose messages, matched by stamp, make up one planner frame."""
 
 
+_NAME = "/[^ ]*"
+"""An absolute ROS name: a leading slash, no spaces."""
+
+
 @dataclass(frozen=True)
-class QosSpec:
+class QosSpec(Config):
     """A QoS profile as plain data. The policies are the rmw policy names in lower case, so
     :meth:`policy_names` gives the member names of rclpy's and rosbags' QoS enums alike."""
 
-    reliability: str
-    durability: str
-    history: str
-    depth: int
+    reliability: str = field(doc="reliability policy", choices=RELIABILITY)
+    durability: str = field(doc="durability policy", choices=DURABILITY)
+    history: str = field(doc="history policy", choices=HISTORY)
+    depth: int = field(doc="history depth (used with keep_last)", ge=1)
 
     def policy_names(self) -> dict[str, str]:
         """``{"reliability": "RELIABLE", "durability": "VOLATILE", "history": "KEEP_LAST"}``
@@ -55,30 +66,30 @@ class QosSpec:
 
 
 @dataclass(frozen=True)
-class TopicSpec:
+class TopicSpec(Config):
     """One topic: absolute name, ``pkg/msg/Type`` and QoS."""
 
-    key: str
-    name: str
-    type: str
-    qos: QosSpec
+    key: str = field(doc="its key in topics.yaml", nonempty=True)
+    name: str = field(doc="absolute name like '/arl/x'", pattern=_NAME)
+    type: str = field(doc="'<package>/msg/<Name>'", pattern="[^/]+/msg/[^/]+")
+    qos: QosSpec = field(doc="quality of service")
 
 
 @dataclass(frozen=True)
-class ServiceSpec:
+class ServiceSpec(Config):
     """One service: absolute name and ``pkg/srv/Type``."""
 
-    key: str
-    name: str
-    type: str
+    key: str = field(doc="its key in topics.yaml", nonempty=True)
+    name: str = field(doc="absolute name like '/arl/x'", pattern=_NAME)
+    type: str = field(doc="'<package>/srv/<Name>'", pattern="[^/]+/srv/[^/]+")
 
 
 @dataclass(frozen=True)
-class Topics:
+class Topics(Config):
     """Every topic and service of the stack, by key (``topics.odom.name``...)."""
 
-    topics: dict[str, TopicSpec]
-    services: dict[str, ServiceSpec]
+    topics: dict[str, TopicSpec] = field(doc="topics by key", key_field="key")
+    services: dict[str, ServiceSpec] = field(doc="services by key", key_field="key")
 
     def __getattr__(self, key: str) -> TopicSpec:
         topics: dict[str, TopicSpec] = self.__dict__.get("topics", {})
@@ -86,24 +97,13 @@ class Topics:
             return topics[key]
         raise AttributeError(f"no topic {key!r}; known: {sorted(topics)}")
 
-
-def _choice(where: str, value: object, allowed: tuple[str, ...]) -> str:
-    if value not in allowed:
-        raise ConfigError(f"{where}: got {value!r}, expected one of {list(allowed)}")
-    return str(value)
-
-
-def _name(where: str, value: object) -> str:
-    if not isinstance(value, str) or not value.startswith("/") or " " in value:
-        raise ConfigError(f"{where}: got {value!r}, expected an absolute name like '/arl/x'")
-    return value
-
-
-def _type(where: str, value: object, kind: str) -> str:
-    parts = value.split("/") if isinstance(value, str) else []
-    if len(parts) != 3 or parts[1] != kind or not all(parts):
-        raise ConfigError(f"{where}: got {value!r}, expected '<package>/{kind}/<Name>'")
-    return str(value)
+    def cross_check(self) -> None:
+        """The stack's topics and services are all there."""
+        for kind, have, need in (("topics", self.topics, REQUIRED_TOPICS),
+                                 ("services", self.services, REQUIRED_SERVICES)):
+            missing = sorted(set(need) - set(have))
+            if missing:
+                raise ConfigError(f"{kind} {missing} are missing")
 
 
 def parse_topics(data: dict[str, Any], where: str) -> Topics:
@@ -112,43 +112,7 @@ def parse_topics(data: dict[str, Any], where: str) -> Topics:
     Raises:
         ConfigError: Naming the entry, the bad value and what was expected.
     """
-    raw_topics, raw_services = data.get("topics"), data.get("services")
-    if not isinstance(raw_topics, dict) or not isinstance(raw_services, dict):
-        raise ConfigError(f"{where}: expected mappings 'topics' and 'services' at the top level")
-    topics: dict[str, TopicSpec] = {}
-    for key, entry in raw_topics.items():
-        at = f"{where}: topics.{key}"
-        if not isinstance(entry, dict) or set(entry) != {"name", "type", "qos"}:
-            raise ConfigError(f"{at}: got {entry!r}, expected keys name, type, qos")
-        qos = entry["qos"]
-        if not isinstance(qos, dict) or set(qos) != {"reliability", "durability", "history",
-                                                     "depth"}:
-            raise ConfigError(f"{at}.qos: got {qos!r}, expected keys reliability, durability, "
-                              "history, depth")
-        depth = qos["depth"]
-        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
-            raise ConfigError(f"{at}.qos.depth: got {depth!r}, expected an int >= 1")
-        topics[key] = TopicSpec(key, _name(f"{at}.name", entry["name"]),
-                                _type(f"{at}.type", entry["type"], "msg"),
-                                QosSpec(_choice(f"{at}.qos.reliability", qos["reliability"],
-                                                RELIABILITY),
-                                        _choice(f"{at}.qos.durability", qos["durability"],
-                                                DURABILITY),
-                                        _choice(f"{at}.qos.history", qos["history"], HISTORY),
-                                        depth))
-    services: dict[str, ServiceSpec] = {}
-    for key, entry in raw_services.items():
-        at = f"{where}: services.{key}"
-        if not isinstance(entry, dict) or set(entry) != {"name", "type"}:
-            raise ConfigError(f"{at}: got {entry!r}, expected keys name, type")
-        services[key] = ServiceSpec(key, _name(f"{at}.name", entry["name"]),
-                                    _type(f"{at}.type", entry["type"], "srv"))
-    for kind, have, need in (("topics", topics, REQUIRED_TOPICS),
-                             ("services", services, REQUIRED_SERVICES)):
-        missing = sorted(set(need) - set(have))
-        if missing:
-            raise ConfigError(f"{where}: {kind} {missing} are missing")
-    return Topics(topics, services)
+    return from_dict(Topics, data, where)
 
 
 @lru_cache(maxsize=1)

@@ -4,11 +4,12 @@ extra TD3 updates to request, with the rules and the running average of the auth
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from numbers import Real
 from typing import Any
 
 from arl_planner.contract import outcomes
+from arl_planner.contract.config import Config, field, from_dict
 
 FAILURE_OUTCOMES = frozenset(outcomes.FAILURE_OUTCOMES)
 """Episode outcomes that count as failures (the significant-drop rule fires on them)."""
@@ -20,42 +21,32 @@ steps) crosses one or two multiples; a report of 1e8 steps must not queue 10 000
 
 
 @dataclass(frozen=True)
-class AdaptiveConfig:
+class AdaptiveConfig(Config):
     """Thresholds and sizes of the three retraining rules (defaults: the authors' code)."""
 
-    significant_drop_fraction: float = 0.2
-    """Significant drop: episode reward < this fraction x the running average."""
-    significant_drop_updates: int = 10
-    """TD3 updates requested on a significant drop or a failure."""
-    subtle_drop_fraction: float = 0.7
-    """Subtle drop: episode reward < this fraction x the running average."""
-    subtle_drop_episodes: int = 3
-    """Consecutive subtle drops needed before retraining."""
-    subtle_drop_updates: int = 30
-    """TD3 updates requested after `subtle_drop_episodes` subtle drops in a row."""
-    batch_every_steps: int = 10_000
-    """Batch cycle period, in cumulative environment steps."""
-    batch_updates: int = 1000
-    """TD3 updates requested each time the cumulative steps cross a multiple of the period."""
-    retrain_on_failure: bool = True
-    """Whether a crash or out-of-road outcome alone triggers the significant-drop updates."""
-
-    def __post_init__(self) -> None:
-        for name in ("significant_drop_fraction", "subtle_drop_fraction"):
-            value = getattr(self, name)
-            # numbers.Real declares no reflected comparison (__gt__); every concrete Real has one.
-            if (isinstance(value, bool) or not isinstance(value, Real)
-                    or not 0.0 < value <= 1.0):  # type: ignore[operator]
-                raise ValueError(f"{name} must be a fraction in (0, 1], got {value!r}")
-        for name in ("significant_drop_updates", "subtle_drop_episodes", "subtle_drop_updates",
-                     "batch_every_steps", "batch_updates"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not isinstance(self.retrain_on_failure, bool):
-            raise ValueError(
-                f"retrain_on_failure must be a bool, got {self.retrain_on_failure!r}"
-            )
+    significant_drop_fraction: float = field(
+        default=0.2, gt=0.0, le=1.0,
+        doc="Significant drop: episode reward < this fraction x the running average.")
+    significant_drop_updates: int = field(
+        default=10, ge=1, doc="TD3 updates requested on a significant drop or a failure.")
+    subtle_drop_fraction: float = field(
+        default=0.7, gt=0.0, le=1.0,
+        doc="Subtle drop: episode reward < this fraction x the running average.")
+    subtle_drop_episodes: int = field(
+        default=3, ge=1, doc="Consecutive subtle drops needed before retraining.")
+    subtle_drop_updates: int = field(
+        default=30, ge=1,
+        doc="TD3 updates requested after `subtle_drop_episodes` subtle drops in a row.")
+    batch_every_steps: int = field(
+        default=10_000, ge=1, doc="Batch cycle period, in cumulative environment steps.")
+    batch_updates: int = field(
+        default=1000, ge=1,
+        doc="TD3 updates requested each time the cumulative steps cross a multiple of the "
+            "period.")
+    retrain_on_failure: bool = field(
+        default=True,
+        doc="Whether a crash or out-of-road outcome alone triggers the significant-drop "
+            "updates.")
 
 
 @dataclass(frozen=True)
@@ -204,12 +195,8 @@ class AdaptiveModule:
         if not isinstance(state, dict) or set(state) != expected:
             keys = sorted(state) if isinstance(state, dict) else state
             raise ValueError(f"adaptive state must have keys {sorted(expected)}, got {keys}")
-        config = state["config"]
-        known = {f.name for f in fields(AdaptiveConfig)}
-        if not isinstance(config, dict) or not set(config) <= known:
-            raise ValueError(f"adaptive state config must be a dict with keys from "
-                             f"{sorted(known)}, got {config!r}")
-        module = cls(state["average"], AdaptiveConfig(**config))
+        config = from_dict(AdaptiveConfig, state["config"], "adaptive state config")
+        module = cls(state["average"], config)
         for key in ("subtle_count", "total_steps", "episodes"):
             value = state[key]
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:

@@ -8,7 +8,7 @@ import copy
 import math
 import os
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, cast, overload
 
@@ -16,7 +16,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from arl_planner.contract.config import is_kind as _is_kind
+from arl_planner.contract.config import Config, ConfigError, field
+from arl_planner.contract.config import from_dict as _from_dict
 from arl_planner.rl.networks import Actor, Critic
 
 if TYPE_CHECKING:
@@ -25,100 +26,76 @@ if TYPE_CHECKING:
 NETWORK_FILES = ("actor", "critic", "actor_target", "critic_target")
 """The agent's four networks, as checkpoints and the update name them."""
 _BATCH_NAMES = ("state", "action", "next_state", "reward", "not_done")
-_CONFIG_RANGES: dict[str, tuple[Callable[[float], bool], str]] = {
-    "lr": (lambda v: v > 0, "> 0"),
-    "discount": (lambda v: 0 <= v <= 1, "in [0, 1]"),
-    "tau": (lambda v: 0 < v <= 1, "in (0, 1]"),
-    "policy_noise": (lambda v: v >= 0, ">= 0"),
-    "noise_clip": (lambda v: v >= 0, ">= 0"),
-    "expl_noise": (lambda v: v >= 0, ">= 0"),
-}
 _COMPUTE_DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
 
 
-
 @dataclass(frozen=True)
-class TD3Config:
+class TD3Config(Config):
     """TD3 hyper-parameters; the defaults are the values the paper's authors ran."""
 
-    hidden: tuple[int, ...] = (400, 300)
-    """Hidden layer widths of the actor and of each critic head (ReLU between layers)."""
-    lr: float = 1e-3
-    """Adam learning rate for actor and critic (Adam's other settings are torch's defaults)."""
-    discount: float = 0.99
-    """Discount factor gamma of the TD target."""
-    tau: float = 0.005
-    """Polyak factor: target <- (1 - tau) * target + tau * online after each actor update."""
-    policy_noise: float = 0.5
-    """Std of the Gaussian target-policy smoothing noise, as a fraction of `max_action` (the
-    authors' actions lie in [-1, 1], so this is their absolute value)."""
-    noise_clip: float = 0.2
-    """Clip of that noise, as a fraction of `max_action`. Sic: the authors clipped below the std
-    (Fujimoto used std 0.2, clip 0.5), so about 70 % of the smoothing noise saturates at the
-    clip."""
-    policy_freq: int = 2
-    """Delay d: the actor and the targets are updated every `policy_freq` critic updates."""
-    batch_size: int = 500
-    """Mini-batch size of each update."""
-    expl_noise: float = 0.1
-    """Std of the Gaussian exploration noise while collecting, as a fraction of `max_action`
-    (what callers pass to `training.run_training`)."""
-    device: str = "cpu"
-    """Torch device of the networks ("cpu", "cuda", "cuda:1", ...)."""
-    precision: str = "bf16"
-    """Arithmetic of the update: "bf16" runs its matmuls in bfloat16 (AMX on recent Intel CPUs,
-    tensor cores on GPUs) against bf16 copies of the weights, refreshed after each optimiser
-    step; "fp32" runs everything in float32, the same update as before bf16. Either way the
-    weights, Adam state, Q values, losses and checkpoints are float32, and so is
-    `select_action`. On a CPU without native bf16 (no AMX or AVX512-BF16), and for small
-    networks, "fp32" is faster."""
-
-    def __post_init__(self) -> None:
-        # YAML and JSON give lists; a frozen dataclass needs object.__setattr__ to normalise.
-        object.__setattr__(self, "hidden", tuple(self.hidden))
-        if not self.hidden or not all(_is_kind(h, int) and h > 0 for h in self.hidden):
-            raise ValueError(
-                f"hidden must be a non-empty tuple of positive ints, got {self.hidden}"
-            )
-        for name, (ok, what) in _CONFIG_RANGES.items():
-            value = getattr(self, name)
-            if not _is_kind(value, float) or not math.isfinite(value) or not ok(value):
-                raise ValueError(f"{name} must be a finite number {what}, got {value!r}")
-        for name in ("policy_freq", "batch_size"):
-            value = getattr(self, name)
-            if not _is_kind(value, int) or value <= 0:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not isinstance(self.device, str) or not self.device:
-            raise ValueError(f"device must be a torch device name, got {self.device!r}")
-        if not isinstance(self.precision, str) or self.precision not in _COMPUTE_DTYPES:
-            raise ValueError(
-                f"precision must be one of {', '.join(map(repr, _COMPUTE_DTYPES))}, got "
-                f"{self.precision!r}"
-            )
+    hidden: tuple[int, ...] = field(
+        default=(400, 300), ge=1, nonempty=True,
+        doc="Hidden layer widths of the actor and of each critic head (ReLU between layers).")
+    lr: float = field(
+        default=1e-3, gt=0.0,
+        doc="Adam learning rate for actor and critic (Adam's other settings are torch's "
+            "defaults).")
+    discount: float = field(default=0.99, ge=0.0, le=1.0,
+                            doc="Discount factor gamma of the TD target.")
+    tau: float = field(
+        default=0.005, gt=0.0, le=1.0,
+        doc="Polyak factor: target <- (1 - tau) * target + tau * online after each actor "
+            "update.")
+    policy_noise: float = field(
+        default=0.5, ge=0.0,
+        doc="Std of the Gaussian target-policy smoothing noise, as a fraction of `max_action` "
+            "(the authors' actions lie in [-1, 1], so this is their absolute value).")
+    noise_clip: float = field(
+        default=0.2, ge=0.0,
+        doc="Clip of that noise, as a fraction of `max_action`. Sic: the authors clipped below "
+            "the std (Fujimoto used std 0.2, clip 0.5), so about 70 % of the smoothing noise "
+            "saturates at the clip.")
+    policy_freq: int = field(
+        default=2, ge=1,
+        doc="Delay d: the actor and the targets are updated every `policy_freq` critic "
+            "updates.")
+    batch_size: int = field(default=500, ge=1, doc="Mini-batch size of each update.")
+    expl_noise: float = field(
+        default=0.1, ge=0.0,
+        doc="Std of the Gaussian exploration noise while collecting, as a fraction of "
+            "`max_action` (what callers pass to `training.run_training`).")
+    device: str = field(default="cpu", nonempty=True,
+                        doc='Torch device of the networks ("cpu", "cuda", "cuda:1", ...).')
+    precision: str = field(
+        default="bf16", choices=tuple(_COMPUTE_DTYPES),
+        doc='Arithmetic of the update: "bf16" runs its matmuls in bfloat16 (AMX on recent '
+            "Intel CPUs, tensor cores on GPUs) against bf16 copies of the weights, refreshed "
+            'after each optimiser step; "fp32" runs everything in float32, the same update as '
+            "before bf16. Either way the weights, Adam state, Q values, losses and checkpoints "
+            "are float32, and so is `select_action`. On a CPU without native bf16 (no AMX or "
+            'AVX512-BF16), and for small networks, "fp32" is faster.')
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> TD3Config:
+    def from_dict(cls, values: Mapping[str, Any], where: str = "TD3Config") -> TD3Config:
         """Build a config from a plain dict (YAML, JSON), refusing unknown keys.
 
         Args:
             values: field name -> value; missing fields keep their defaults.
+            where: The dict's location, for error messages.
 
         Raises:
-            ValueError: for an unknown key or an invalid value.
+            ConfigError: for an unknown key or an invalid value.
         """
         values = dict(values)
         if "bf16_autocast" in values:  # configs written before `precision` replaced it
             legacy = values.pop("bf16_autocast")
             if not isinstance(legacy, bool) or "precision" in values:
-                raise ValueError(
-                    f"bf16_autocast (an older name of precision) must be a bool given without "
-                    f"precision, got {legacy!r}"
+                raise ConfigError(
+                    f"{where}: bf16_autocast (an older name of precision) must be a bool given "
+                    f"without precision, got {legacy!r}"
                 )
             values["precision"] = "bf16" if legacy else "fp32"
-        unknown = set(values) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"unknown TD3Config keys {sorted(unknown)}")
-        return cls(**values)
+        return _from_dict(cls, values, where)
 
 
 class TransitionSampler(Protocol):

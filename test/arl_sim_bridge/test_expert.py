@@ -154,10 +154,10 @@ def test_it_refuses_anything_but_a_world():
 
 
 @pytest.mark.parametrize(("make", "message"), [
-    (lambda: ExpertDriver(min_lookahead=0.0), "ExpertDriver.min_lookahead is 0.0"),
-    (lambda: ExpertDriver(horizon=float("nan")), "ExpertDriver.horizon is nan"),
-    (lambda: Idm(jam_gap=-1.0), "Idm.jam_gap is -1.0"),
-    (lambda: ExpertDriver(idm="idm"), "ExpertDriver.idm is 'idm'"),
+    (lambda: ExpertDriver(min_lookahead=0.0), "ExpertDriver.min_lookahead: got 0.0, expected"),
+    (lambda: ExpertDriver(horizon=float("nan")), "ExpertDriver.horizon: got nan, expected"),
+    (lambda: Idm(jam_gap=-1.0), "Idm.jam_gap: got -1.0, expected"),
+    (lambda: ExpertDriver(idm="idm"), "ExpertDriver.idm: got 'idm', expected"),
 ])
 def test_bad_parameters_are_refused_by_name(make, message):
     with pytest.raises(ValueError, match=message):

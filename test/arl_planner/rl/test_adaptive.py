@@ -139,12 +139,12 @@ def test_observe_refuses_bad_input(args: tuple, message: str) -> None:
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        ({"significant_drop_fraction": 0.0}, r"significant_drop_fraction must be a fraction "
-                                              r"in \(0, 1\], got 0.0"),
-        ({"subtle_drop_fraction": 1.5}, r"subtle_drop_fraction .* got 1.5"),
-        ({"subtle_drop_episodes": 0}, "subtle_drop_episodes must be a positive int, got 0"),
-        ({"batch_every_steps": 2.5}, "batch_every_steps must be a positive int, got 2.5"),
-        ({"retrain_on_failure": "yes"}, "retrain_on_failure must be a bool, got 'yes'"),
+        ({"significant_drop_fraction": 0.0}, r"AdaptiveConfig.significant_drop_fraction: "
+                                              r"got 0.0, expected > 0"),
+        ({"subtle_drop_fraction": 1.5}, r"subtle_drop_fraction: got 1.5, expected <= 1"),
+        ({"subtle_drop_episodes": 0}, "subtle_drop_episodes: got 0, expected >= 1"),
+        ({"batch_every_steps": 2.5}, "batch_every_steps: got 2.5, expected an integer"),
+        ({"retrain_on_failure": "yes"}, "retrain_on_failure: got 'yes', expected true or false"),
     ],
 )
 def test_config_validation(overrides: dict, message: str) -> None:

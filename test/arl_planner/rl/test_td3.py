@@ -310,15 +310,18 @@ def test_forward_follows_copied_and_loaded_parameters() -> None:
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        ({"hidden": ()}, "hidden must be a non-empty tuple of positive ints"),
-        ({"tau": 0.0}, r"tau must be a finite number in \(0, 1\], got 0.0"),
-        ({"discount": 1.5}, r"discount must be a finite number in \[0, 1\], got 1.5"),
-        ({"policy_freq": 0}, "policy_freq must be a positive int, got 0"),
-        ({"batch_size": True}, "batch_size must be a positive int, got True"),
-        ({"lr": float("nan")}, "lr must be a finite number > 0, got nan"),
-        ({"lr": "1e-3"}, "lr must be a finite number > 0, got '1e-3'"),
-        ({"precision": "fp16"}, "precision must be one of 'bf16', 'fp32', got 'fp16'"),
-        ({"precision": ["bf16"]}, r"precision must be one of 'bf16', 'fp32', got \['bf16'\]"),
+        ({"hidden": ()}, r"TD3Config.hidden: got \(\), expected a non-empty list"),
+        ({"hidden": [64, 0]}, r"TD3Config.hidden\[1\]: got 0, expected >= 1"),
+        ({"tau": 0.0}, r"TD3Config.tau: got 0.0, expected > 0"),
+        ({"discount": 1.5}, r"TD3Config.discount: got 1.5, expected <= 1"),
+        ({"policy_freq": 0}, "TD3Config.policy_freq: got 0, expected >= 1"),
+        ({"batch_size": True}, "TD3Config.batch_size: got True, expected an integer"),
+        ({"lr": float("nan")}, "TD3Config.lr: got nan, expected a finite number"),
+        ({"lr": "1e-3"}, "TD3Config.lr: got '1e-3', expected a number"),
+        ({"precision": "fp16"}, r"TD3Config.precision: got 'fp16', expected one of "
+                                r"\['bf16', 'fp32'\]"),
+        ({"precision": ["bf16"]}, r"TD3Config.precision: got \['bf16'\], expected one of "
+                                  r"\['bf16', 'fp32'\]"),
     ],
 )
 def test_config_validation(overrides: dict, message: str) -> None:
@@ -332,7 +335,7 @@ def test_config_defaults_and_from_dict() -> None:
     assert (cfg.policy_noise, cfg.noise_clip, cfg.policy_freq) == (0.5, 0.2, 2)
     assert (cfg.batch_size, cfg.expl_noise, cfg.precision) == (500, 0.1, "bf16")
     assert TD3Config.from_dict({"hidden": [64, 64]}).hidden == (64, 64)
-    with pytest.raises(ValueError, match=r"unknown TD3Config keys \['hiden'\]"):
+    with pytest.raises(ValueError, match=r"TD3Config: unknown field\(s\) \['hiden'\]"):
         TD3Config.from_dict({"hiden": [64]})
 
 
