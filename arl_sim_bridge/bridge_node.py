@@ -7,12 +7,7 @@ import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import Executor
 from rclpy.node import Node
@@ -24,8 +19,9 @@ from std_srvs.srv import Trigger
 from arl_planner.contract.config import ConfigError
 from arl_planner.contract.frame import Frame
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
-from arl_planner.ros import ros_io
+from arl_planner.ros import params, ros_io
 from arl_planner.ros.node_main import run_node
+from arl_planner.ros.params import Param
 from arl_sim_bridge import markers
 from arl_sim_bridge.scenario import load_scenario
 from arl_sim_bridge.stepper import SAFE_COMMAND, Stepper, sanitize_command
@@ -34,17 +30,30 @@ MODES = ("lockstep", "realtime")
 NOT_PUBLISHED = ("cmd", "planner_status", "adapter_decisions", "planner_observation")
 
 
-def _describe(text: str, *, lo: float | None = None, hi: float | None = None,
-              integer: bool = False, read_only: bool = False) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=text, read_only=read_only)
-    if integer and lo is not None:
-        assert hi is not None  # a range has both ends
-        descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
-    elif lo is not None:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
-    return descriptor
-
 NODE_NAME = "sim_bridge"
+PARAMS = {
+    "scenario": Param("scenario name (msg_configs/scenarios) or YAML path", read_only=True),
+    "seed": Param("seed of the first episode", 0, 2**31 - 1, read_only=True),
+    "mode": Param("lockstep or realtime", read_only=True),
+    "rate": Param("realtime step rate [Hz]", 0.1, 1000.0, read_only=True),
+    "cmd_timeout": Param("lockstep: wait this long for the answer, then repeat the frame; "
+                         "realtime: a command older than this is replaced by the safe stop [s]",
+                         0.01, 60.0),
+    "episode_limit": Param("stop after this many episodes (0: never)", 0, 1_000_000),
+    "min_frame_subscribers": Param("lockstep starts once every frame topic has this many "
+                                   "subscribers (the planner; +1 for a recorder)", 1, 100,
+                                   read_only=True),
+    "min_step_subscribers": Param("... and /arl/episode/step this many (the planner; +1 for "
+                                  "each listener such as arl stack or a recorder)", 1, 100,
+                                  read_only=True),
+    "min_outcome_subscribers": Param("after episode_limit episodes, wait up to 5 s for this "
+                                     "many /arl/episode/outcome subscribers (latched: a late "
+                                     "match still gets every outcome) before exiting", 0, 100,
+                                     read_only=True),
+    "markers_every": Param("publish /arl/viz/markers every this many steps (0: only at "
+                           "episode start)", 0, 10_000),
+}
+"""The bridge's parameters; their defaults are in msg_configs/params/sim_bridge.yaml."""
 
 
 class SimBridge(Node):
@@ -53,32 +62,7 @@ class SimBridge(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         self.add_on_set_parameters_callback(self._on_set)
-        self.declare_parameter("scenario", "s1", _describe(
-            "scenario name (msg_configs/scenarios) or YAML path", read_only=True))
-        self.declare_parameter("seed", 0, _describe("seed of the first episode", lo=0,
-                                                    hi=2**31 - 1, integer=True, read_only=True))
-        self.declare_parameter("mode", "lockstep", _describe("lockstep or realtime",
-                                                             read_only=True))
-        self.declare_parameter("rate", 10.0, _describe("realtime step rate [Hz]", lo=0.1,
-                                                       hi=1000.0, read_only=True))
-        self.declare_parameter("cmd_timeout", 1.0, _describe(
-            "lockstep: wait this long for the answer, then repeat the frame; realtime: a command "
-            "older than this is replaced by the safe stop [s]", lo=0.01, hi=60.0))
-        self.declare_parameter("episode_limit", 0, _describe(
-            "stop after this many episodes (0: never)", lo=0, hi=1_000_000, integer=True))
-        self.declare_parameter("min_frame_subscribers", 1, _describe(
-            "lockstep starts once every frame topic has this many subscribers (the planner; "
-            "+1 for a recorder)", lo=1, hi=100, integer=True, read_only=True))
-        self.declare_parameter("min_step_subscribers", 1, _describe(
-            "... and /arl/episode/step this many (the planner; +1 for each listener such as "
-            "arl stack or a recorder)", lo=1, hi=100, integer=True, read_only=True))
-        self.declare_parameter("min_outcome_subscribers", 1, _describe(
-            "after episode_limit episodes, wait up to 5 s for this many /arl/episode/outcome "
-            "subscribers (latched: a late match still gets every outcome) before exiting",
-            lo=0, hi=100, integer=True, read_only=True))
-        self.declare_parameter("markers_every", 10, _describe(
-            "publish /arl/viz/markers every this many steps (0: only at episode start)", lo=0,
-            hi=10_000, integer=True))
+        params.declare(self, PARAMS)
         param = self.get_parameter
         self.mode = param("mode").value
         self.sim = Stepper(param("scenario").value, param("seed").value)

@@ -19,6 +19,11 @@ from arl_planner.rl.stream import Transition
 from arl_planner.rl.td3 import NETWORK_FILES, TD3
 
 
+class SessionCancelled(RuntimeError):
+    """Raised in a session's thread at its next mini-batch once :meth:`OnlineLearner.cancel`
+    was called."""
+
+
 class OnlineLearner:
     """The planner's learner.
 
@@ -45,6 +50,7 @@ class OnlineLearner:
         self.last_message = ""
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._cancel = threading.Event()
 
     def _snapshot(self) -> Actor:
         return copy.deepcopy(self.agent.actor).eval().requires_grad_(False)
@@ -56,7 +62,10 @@ class OnlineLearner:
                             transition.reward, transition.done)
 
     def sample(self, batch_size: int) -> tuple[torch.Tensor, ...]:
-        """Mini-batch for `TD3.train`, drawn under the buffer lock."""
+        """Mini-batch for `TD3.train`, drawn under the buffer lock; raises
+        :class:`SessionCancelled` once the session was cancelled."""
+        if self._cancel.is_set():
+            raise SessionCancelled("cancelled")
         with self._lock:
             return self.buffer.sample(batch_size)
 
@@ -77,11 +86,21 @@ class OnlineLearner:
         if updates < 1:
             return False, f"retrain.updates is {updates}, expected >= 1"
         self.state = "training"
+        self._cancel.clear()
         self._thread = threading.Thread(target=self._run, args=(updates, save_dir, on_done),
                                         name="arl-retrain", daemon=True)
         self._thread.start()
         return True, (f"started {updates} updates on {len(self.buffer)} transitions "
                       f"(policy version {self.version})")
+
+    def cancel(self) -> tuple[bool, str]:
+        """Stop the running session at its next update; it rolls back to the policy it
+        started from, so nothing is swapped in or saved. Return (cancelled, why / what)."""
+        if not self.training:
+            return False, f"no training session is running (policy version {self.version})"
+        self._cancel.set()
+        return True, (f"cancelling the session: it rolls back to policy version "
+                      f"{self.version}")
 
     def _agent_state(self) -> dict[str, Any]:
         agent = self.agent
@@ -132,6 +151,11 @@ class OnlineLearner:
                     "policy_version": self.version})
                 message += f"; saved to {save_dir}"
             self.state = "idle"
+        except SessionCancelled:
+            self._restore(before)
+            self.state = "cancelled"
+            message = (f"training session cancelled; rolled back to policy version "
+                       f"{self.version}, nothing swapped in or saved")
         except (ValueError, RuntimeError, OSError) as exc:  # keep driving on the old actor
             self.state = "failed"
             message = f"training session failed: {exc}"

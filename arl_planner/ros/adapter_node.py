@@ -11,7 +11,6 @@ from collections import deque
 from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rcl_interfaces.srv import SetParameters
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -23,10 +22,24 @@ from arl_planner.contract.topics import default_topics
 from arl_planner.rl.adaptive import AdaptiveConfig, AdaptiveModule, TrainingRequest
 from arl_planner.rl.checkpoint import POLICY_FILE
 from arl_planner.rl.policy import resolve_policy
-from arl_planner.ros import ros_io
+from arl_planner.ros import params, ros_io
 from arl_planner.ros.node_main import run_node
+from arl_planner.ros.params import Param
 
 NODE_NAME = "arl_adapter"
+PARAMS = {
+    "policy": Param("checkpoint whose policy.json train_avg_reward is the threshold",
+                    read_only=True),
+    "train_avg_reward": Param("threshold; NaN reads it from the policy's policy.json",
+                              read_only=True),
+    "call_timeout": Param("seconds (wall clock) to wait for the planner's answer to a service "
+                          "call before the request is given up", 0.5, 120.0, read_only=True),
+    **{f"adaptive.{f.name}": Param(f"AdaptiveConfig.{f.name} (arl_planner/rl/adaptive.py)",
+                                   read_only=True) for f in dataclasses.fields(AdaptiveConfig)},
+}
+"""The adapter's parameters; their defaults are in msg_configs/params/arl_adapter.yaml."""
+RETRY_LATER = ("session is running", "too soon")
+"""Refusals of ~/retrain after which a request waits and is tried again, not dropped."""
 
 
 class Adapter(Node):
@@ -34,20 +47,8 @@ class Adapter(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        self.add_on_set_parameters_callback(self._on_set)
-        self.declare_parameter("policy", "default", ParameterDescriptor(
-            description="checkpoint whose policy.json train_avg_reward is the threshold",
-            read_only=True))
-        self.declare_parameter("train_avg_reward", math.nan, ParameterDescriptor(
-            description="threshold; NaN reads it from the policy's policy.json", read_only=True))
-        self.declare_parameter("call_timeout", 5.0, ParameterDescriptor(
-            description="seconds (wall clock) to wait for the planner's answer to a service "
-                        "call before the request is given up (0.5 to 120)", read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.5, to_value=120.0)]))
+        params.declare(self, PARAMS)
         self.call_timeout = float(self.get_parameter("call_timeout").value)
-        for f in dataclasses.fields(AdaptiveConfig):
-            self.declare_parameter(f"adaptive.{f.name}", f.default, ParameterDescriptor(
-                description=f"AdaptiveConfig.{f.name}", read_only=True))
         config = AdaptiveConfig(**{f.name: self.get_parameter(f"adaptive.{f.name}").value
                                    for f in dataclasses.fields(AdaptiveConfig)})
         self.module = AdaptiveModule(self._threshold(), config)
@@ -84,13 +85,6 @@ class Adapter(Node):
         policy = self.get_parameter("policy").value
         path = resolve_policy(policy) / POLICY_FILE
         return float(json.loads(path.read_text(encoding="utf-8"))["train_avg_reward"])
-
-    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
-        for p in params:
-            if p.name == "train_avg_reward" and not isinstance(p.value, float):
-                return SetParametersResult(successful=False, reason=(
-                    f"train_avg_reward {p.value!r}, expected a float (NaN: from policy.json)"))
-        return SetParametersResult(successful=True)
 
     def _decide(self, stamp_ns: int, values: dict, message: str) -> None:
         self.get_logger().info(f"{message}: {values}")
@@ -149,8 +143,10 @@ class Adapter(Node):
         future.add_done_callback(on_done)
 
     def _check_call(self) -> None:
-        if (self._call is None or self._call[0].done()
-                or time.monotonic() - self._call[1] < self.call_timeout):
+        if self._call is None:
+            self._next()  # a request refused as too soon is tried again
+            return
+        if self._call[0].done() or time.monotonic() - self._call[1] < self.call_timeout:
             return
         future, _, stamp, request = self._call
         self._call = None
@@ -188,10 +184,11 @@ class Adapter(Node):
             return
         self.busy = False
         response = future.result()
-        if not response.success and "session is running" in response.message:
-            # Not a decision: the request waits until the planner reports it is idle.
+        if not response.success and any(why in response.message for why in RETRY_LATER):
+            # Not a decision: the request waits until the planner reports it is idle (or, too
+            # soon after the last call, for the next timer tick).
             self.queue.appendleft((stamp, request))
-            self.planner_training = True
+            self.planner_training = "session is running" in response.message
             return
         self._decide(stamp, {"rule": request.rule, "updates": request.updates,
                              "reason": request.reason, "retrain_success": response.success,

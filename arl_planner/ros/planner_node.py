@@ -13,12 +13,6 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import (
     LifecycleNode,
@@ -26,7 +20,6 @@ from rclpy.lifecycle import (
     LifecycleState,
     TransitionCallbackReturn,
 )
-from rclpy.parameter import Parameter
 from rclpy.service import Service
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
@@ -35,26 +28,44 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, MultiArrayLayou
 from std_srvs.srv import Trigger
 
 from arl_planner.contract.config import ConfigError
-from arl_planner.contract.observation import ObservationError, build_observation, default_layout
-from arl_planner.contract.outcomes import SAFE_COMMAND
+from arl_planner.contract.observation import ObservationError, default_layout
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
-from arl_planner.rl.checkpoint import CheckpointError, load_policy, load_trainable
-from arl_planner.rl.learner import OnlineLearner
-from arl_planner.rl.networks import Actor
-from arl_planner.rl.policy import resolve_policy
-from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
-from arl_planner.ros import ros_io
+from arl_planner.rl.planner_core import Command, PlannerCore, load_driving_policy
+from arl_planner.ros import params, ros_io
 from arl_planner.ros.node_main import run_node
+from arl_planner.ros.params import Param
 
 MSG_TYPES = {"odom": Odometry, "lidar": LaserScan, "side": LaserScan, "centerline": PathMsg,
              "checkpoints": PathMsg, "cmd_applied": Joy}
 
-
-def _int_range(text: str, lo: int, hi: int, read_only: bool = False) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, read_only=read_only,
-                               integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)])
-
 NODE_NAME = "arl_planner"
+PARAMS = {
+    "policy": Param("checkpoint directory, or a shipped name (default, m1 ... m4)",
+                    read_only=True),
+    "retrain.updates": Param("TD3 updates per ~/retrain session", 1, 100_000),
+    "retrain.min_transitions": Param("transitions needed before a session (at least one "
+                                     "batch)", 0, 2_000_000),
+    "retrain.min_interval": Param("least time between two accepted ~/retrain calls; sooner "
+                                  "ones are refused with the reason [s]", 0.0, 3600.0),
+    "buffer_capacity": Param("replay buffer capacity (transitions; 2e6 take about 1 GB)", 1,
+                             2_000_000, read_only=True),
+    "watchdog_timeout": Param("no complete frame for this long [s]: publish the safe command",
+                              0.01, 60.0),
+    # Read-only: set where the node is started, not by anyone on the domain (a remote
+    # save_dir would write checkpoints anywhere the process may write).
+    "save_after_retrain": Param("save a checkpoint to save_dir after each session",
+                                read_only=True),
+    "save_dir": Param("checkpoint directory written after sessions (never inside the installed "
+                      "package)", read_only=True),
+    "publish_observation": Param("debug: publish each observation on "
+                                 "/arl/planner/observation", read_only=True),
+    "min_cmd_subscribers": Param("subscribe to the frames only once /arl/cmd has this many "
+                                 "subscriptions (the bridge, +1 with a recorder), so that no "
+                                 "command goes unrecorded", 1, 100, read_only=True),
+    "autostart": Param("configure and activate at start; false: wait for a lifecycle manager "
+                       "(~/change_state)", read_only=True),
+}
+"""The planner's parameters; their defaults are in msg_configs/params/arl_planner.yaml."""
 
 
 def _check_save_dir(save_dir: str) -> None:
@@ -70,48 +81,17 @@ def _check_save_dir(save_dir: str) -> None:
 
 class Planner(LifecycleNode):
     """The TD3 planner, a lifecycle node (see docs/architecture.md, "ROS nodes"): configure
-    loads the policy, activate starts answering frames; ``autostart`` does both at start."""
+    loads the policy, activate starts answering frames; ``autostart`` does both at start.
+    What it decides is :class:`PlannerCore`'s; the node converts, publishes and logs."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        self.add_on_set_parameters_callback(self._on_set)
-        self.declare_parameter("policy", "default", ParameterDescriptor(
-            description="checkpoint directory, or 'default' for the shipped policy",
-            read_only=True))
-        self.declare_parameter("retrain.updates", 10, _int_range(
-            "TD3 updates per ~/retrain session", 1, 1_000_000))
-        self.declare_parameter("retrain.min_transitions", 0, _int_range(
-            "transitions needed before a session (at least one batch)", 0, 10_000_000))
-        self.declare_parameter("buffer_capacity", 100_000, _int_range(
-            "replay buffer capacity", 1, 10_000_000, read_only=True))
-        self.declare_parameter("watchdog_timeout", 0.5, ParameterDescriptor(
-            description="no complete frame for this long [s]: publish the safe command",
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
-        # Read-only: set where the node is started, not by anyone on the domain (a remote
-        # save_dir would write checkpoints anywhere the process may write).
-        self.declare_parameter("save_after_retrain", False, ParameterDescriptor(
-            description="save a checkpoint to save_dir after each session", read_only=True))
-        self.declare_parameter("save_dir", "runs/planner", ParameterDescriptor(
-            description="checkpoint directory written after sessions (never inside the "
-                        "installed package)", read_only=True))
-        self.declare_parameter("publish_observation", False, ParameterDescriptor(
-            description="debug: publish each observation on /arl/planner/observation",
-            read_only=True))
-        self.declare_parameter("min_cmd_subscribers", 1, _int_range(
-            "subscribe to the frames only once /arl/cmd has this many subscriptions (the "
-            "bridge, +1 with a recorder), so that no command goes unrecorded", 1, 100,
-            read_only=True))
-        self.declare_parameter("autostart", True, ParameterDescriptor(
-            description="configure and activate at start; false: wait for a lifecycle manager "
-                        "(~/change_state)", read_only=True))
+        params.declare(self, PARAMS)
         torch.set_num_threads(1)  # inference of one state; the learner shares the cores
         self.topics = default_topics()
         self._qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
         self.layout = default_layout()
-        self.learner: OnlineLearner | None = None
-        self.actor_only: Actor | None = None
-        self.no_learning = ""
-        self.refusal: str | None = None
+        self.core: PlannerCore | None = None
         self.active = False
         self.failure = "see the log"
         """Why the last configure failed."""
@@ -122,11 +102,15 @@ class Planner(LifecycleNode):
                 if trigger() != TransitionCallbackReturn.SUCCESS:
                     raise ConfigError(f"the {name} transition failed: {self.failure}")
 
+    def _param(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
     # --- lifecycle ------------------------------------------------------------------------
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Load the policy; create the publishers (silent until active), subscriptions,
-        ``~/retrain`` and the timers. Any error is logged, and what was made is undone."""
+        ``~/retrain``, ``~/cancel_retrain`` and the timers. Any error is logged, and what was
+        made is undone."""
         try:
             self._configure()
         except Exception as exc:  # rclpy would swallow it silently: say why, then fail
@@ -137,17 +121,20 @@ class Planner(LifecycleNode):
         return super().on_configure(state)
 
     def _configure(self) -> None:
-        _check_save_dir(self.get_parameter("save_dir").value)
-        self.no_learning = ""
-        self.learner, self.refusal = self._load(self.get_parameter("policy").value)
-        self.assembler = FrameAssembler(FRAME_TOPICS)
-        self.collector = TransitionCollector()
-        self.frames = self.safe_commands = 0
-        self.last_reason = self.refusal or ""
-        self._last_frame_at = time.monotonic()
-        self._last_stamp: int | None = None
-        self._watchdog_fired = False
-        self._logged_at = 0.0
+        _check_save_dir(self._param("save_dir"))
+        policy = load_driving_policy(self._param("policy"),
+                                     capacity=self._param("buffer_capacity"),
+                                     min_transitions=self._param("retrain.min_transitions"),
+                                     layout=self.layout)
+        log = self.get_logger()
+        if policy.refusal:
+            log.error(policy.refusal)
+        elif policy.no_learning:
+            log.warning(f"{policy.no_learning}; driving with its actor only")
+        else:
+            log.info(policy.loaded)
+        self.core = PlannerCore(policy, self.layout, time.monotonic(),
+                                min_retrain_interval=self._param("retrain.min_interval"))
         qos = self._qos
         self.cmd_pub = self.create_lifecycle_publisher(  # deep: the recorder may lag
             Joy, self.topics.cmd.name, ros_io.writer_profile(self.topics.cmd.qos),
@@ -156,11 +143,12 @@ class Planner(LifecycleNode):
             DiagnosticArray, self.topics.planner_status.name, qos["planner_status"])
         self.obs_pub = self.create_lifecycle_publisher(
             Float32MultiArray, self.topics.planner_observation.name, qos["planner_observation"]
-        ) if self.get_parameter("publish_observation").value else None
+        ) if self._param("publish_observation") else None
         entities = self._entities
         entities += [self.cmd_pub, self.status_pub, *([self.obs_pub] if self.obs_pub else [])]
         self._subscribed = False
         entities.append(self.create_service(Trigger, "~/retrain", self._on_retrain))
+        entities.append(self.create_service(Trigger, "~/cancel_retrain", self._on_cancel))
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # must tick while sim time stalls
         entities.append(self.create_timer(0.1, self._on_watchdog, clock=steady))
         entities.append(self.create_timer(1.0, self._publish_status, clock=steady))
@@ -171,7 +159,7 @@ class Planner(LifecycleNode):
         ``min_cmd_subscribers``: a lockstep bridge waits for these subscriptions, so it starts
         only when every listener of the commands (a recorder too) gets them all."""
         if self._subscribed or (self.cmd_pub.get_subscription_count()
-                                < self.get_parameter("min_cmd_subscribers").value):
+                                < self._param("min_cmd_subscribers")):
             return
         qos = self._qos
         for key in FRAME_TOPICS:
@@ -188,9 +176,9 @@ class Planner(LifecycleNode):
         """Start answering frames and publishing, from a clean slate: parts of frames from
         before a deactivation are dropped, and the watchdog starts afresh."""
         result = super().on_activate(state)  # enables the lifecycle publishers
-        self.assembler = FrameAssembler(FRAME_TOPICS)
-        self._last_stamp, self._watchdog_fired = None, False
-        self.active, self._last_frame_at = True, time.monotonic()
+        assert self.core is not None  # activation follows a configure
+        self.core.restart(time.monotonic())
+        self.active = True
         self._publish_status()
         return result
 
@@ -201,7 +189,8 @@ class Planner(LifecycleNode):
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Drop the policy and what on_configure created (refused during a session)."""
-        if self.learner is not None and self.learner.state == "training":
+        learner = self.core.policy.learner if self.core else None
+        if learner is not None and learner.training:
             self.get_logger().error("cleanup refused: a training session is running")
             return TransitionCallbackReturn.FAILURE
         self._destroy_entities()
@@ -228,133 +217,82 @@ class Planner(LifecycleNode):
         for entity in self._entities:
             next(f for kind, f in destroy.items() if isinstance(entity, kind))(entity)
         self._entities = []
-        self.learner = self.actor_only = None
-
-    def _load(self, policy: str) -> tuple[OnlineLearner | None, str | None]:
-        try:
-            path = resolve_policy(policy)
-        except FileNotFoundError as exc:
-            return None, self._refuse(f"refused policy {policy!r}: {exc}")
-        try:
-            agent, info = load_trainable(path)
-        except CheckpointError as exc:
-            try:  # an inference-only checkpoint (actor + policy.json) still drives
-                self.actor_only, _ = load_policy(path)
-            except CheckpointError as actor_exc:
-                return None, self._refuse(f"refused policy {policy!r}: {actor_exc}")
-            self.no_learning = f"policy {policy!r} cannot be trained: {exc}"
-            self.get_logger().warning(f"{self.no_learning}; driving with its actor only")
-            return None, None
-        self.get_logger().info(f"loaded policy {path} (trained {info.steps_trained} steps)")
-        return OnlineLearner(agent, info, capacity=self.get_parameter("buffer_capacity").value,
-                             min_transitions=self.get_parameter(
-                                 "retrain.min_transitions").value), None
-
-    def _refuse(self, reason: str) -> str:
-        reason += "; publishing safe commands only"
-        self.get_logger().error(reason)
-        return reason
-
-    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
-        for p in params:
-            if p.name == "watchdog_timeout" and not (
-                    isinstance(p.value, float) and 0.01 <= p.value <= 60.0):
-                return SetParametersResult(successful=False, reason=(
-                    f"watchdog_timeout {p.value!r}, expected a float in [0.01, 60] s"))
-        return SetParametersResult(successful=True)
+        self.core = None
 
     # --- driving ---------------------------------------------------------------------------
 
-    def _safe(self, stamp_ns: int, reason: str) -> None:
-        self.safe_commands += 1
-        # A new reason is always logged; a repeated one at most once a second.
-        if reason != self.last_reason or time.monotonic() - self._logged_at > 1.0:
-            self.get_logger().warning(f"safe command for stamp {stamp_ns}: {reason}")
-            self._logged_at = time.monotonic()
-        self.last_reason = reason
-        self.cmd_pub.publish(ros_io.joy_message(SAFE_COMMAND, stamp_ns))
+    def _publish(self, stamp_ns: int, command: Command) -> None:
+        if command.log:
+            self.get_logger().warning(f"safe command for stamp {stamp_ns}: {command.reason}")
+        self.cmd_pub.publish(ros_io.joy_message(command.action, stamp_ns))
 
     def _on_part(self, key: str, msg: object) -> None:
-        if not self.active:
+        core = self.core
+        if not self.active or core is None:
             return
+        now = time.monotonic()
         try:
             stamp = ros_io.stamp_of(msg)
         except ValueError as exc:  # no stamp: no frame to answer; the watchdog covers it
-            self.get_logger().warning(f"dropped a malformed {key} message: {exc}")
+            core.drop(f"dropped a malformed {key} message: {exc}")
+            self.get_logger().warning(core.last_reason, throttle_duration_sec=1.0)
             return
-        parts = self.assembler.add(key, stamp, msg)
+        parts = core.add_part(key, stamp, msg, now)
         if parts is None:
             return
-        self.frames += 1
-        self._last_frame_at, self._last_stamp, self._watchdog_fired = time.monotonic(), stamp, False
-        self.assembler.discard_up_to(stamp)
         try:
             frame = ros_io.frame_from_messages(ros_io.FrameMessages(**parts))
-            obs = build_observation(frame, self.layout)
         except ObservationError as exc:
-            self._safe(stamp, f"malformed frame: {exc}")
+            self._publish(stamp, core.safe(f"malformed frame: {exc}", now))
             return
-        if self.obs_pub is not None:
+        command = core.command(stamp, frame, now)
+        if self.obs_pub is not None and command.observation is not None:
+            obs = command.observation
             self.obs_pub.publish(Float32MultiArray(
                 layout=MultiArrayLayout(dim=[MultiArrayDimension(
                     label=f"stamp_ns={stamp}", size=len(obs), stride=len(obs))]),
                 data=obs.tolist()))
-        actor = self.learner.actor if self.learner else self.actor_only
-        if actor is None:
-            self._safe(stamp, self.refusal or "no policy")
-            return
-        self.cmd_pub.publish(ros_io.joy_message(actor.act(obs), stamp))
-        self._learn(self.collector.observation(stamp, obs, frame.cmd_applied))
+        self._publish(stamp, command)
 
     def _on_step(self, msg: DiagnosticArray) -> None:
-        if not self.active:
+        if not self.active or self.core is None:
             return
         try:
-            self._learn(self.collector.step(ros_io.from_time(msg.header.stamp),
-                                            ros_io.diagnostic_values(msg)))
+            self.core.step_report(ros_io.from_time(msg.header.stamp),
+                                  ros_io.diagnostic_values(msg))
         except ValueError as exc:  # one bad report loses its transition, nothing else
             self.get_logger().warning(f"dropped a step report: {exc}", throttle_duration_sec=1.0)
 
-    def _learn(self, transition: Transition | None) -> None:
-        if transition is not None and self.learner is not None:
-            self.learner.add(transition)
-
     def _on_watchdog(self) -> None:
         self._subscribe_when_heard()
-        if not self.active:
+        if not self.active or self.core is None:
             return
-        timeout = self.get_parameter("watchdog_timeout").value
-        pending = self.assembler.newest_incomplete()
-        if self._watchdog_fired or time.monotonic() - self._last_frame_at < timeout:
-            return
-        if pending is None and self._last_stamp is None:
-            return  # nothing has ever arrived: no stream to guard yet
-        self._watchdog_fired = True
-        if pending is not None:
-            stamp, missing = pending
-            self.assembler.discard_up_to(stamp)
-            self._safe(stamp, f"no complete frame for {timeout} s: missing {missing}")
-        else:
-            assert self._last_stamp is not None  # with neither, it returned above
-            self._safe(self._last_stamp, f"no frame for {timeout} s: inputs stopped arriving")
+        fired = self.core.check_watchdog(time.monotonic(), self._param("watchdog_timeout"))
+        if fired is not None:
+            self._publish(*fired)
 
     # --- learning --------------------------------------------------------------------------
 
     def _on_retrain(self, _request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
-        if not self.active:  # its status (which the adapter waits on) is silent then
-            response.success, response.message = False, "the planner is not active"
+        if not self.active or self.core is None:  # its status (which the adapter waits on)
+            response.success, response.message = False, "the planner is not active"  # is off
             return response
-        if self.learner is None:
-            response.success, response.message = False, self.refusal or self.no_learning
-            return response
-        save = Path(self.get_parameter("save_dir").value) \
-            if self.get_parameter("save_after_retrain").value else None
-        response.success, response.message = self.learner.start(
-            self.get_parameter("retrain.updates").value, save_dir=save,
+        save = Path(self._param("save_dir")) if self._param("save_after_retrain") else None
+        response.success, response.message = self.core.retrain(
+            self._param("retrain.updates"), time.monotonic(), save_dir=save,
             on_done=self._on_session_done)
         self.get_logger().info(f"~/retrain: {response.message}")
         self._publish_status()
+        return response
+
+    def _on_cancel(self, _request: Trigger.Request, response: Trigger.Response
+                   ) -> Trigger.Response:
+        if self.core is None:
+            response.success, response.message = False, "the planner is not configured"
+            return response
+        response.success, response.message = self.core.cancel()
+        self.get_logger().info(f"~/cancel_retrain: {response.message}")
         return response
 
     def _on_session_done(self, message: str) -> None:
@@ -362,21 +300,13 @@ class Planner(LifecycleNode):
         self._publish_status()
 
     def _publish_status(self) -> None:
-        if not self._entities:  # cleaned up or shut down (a session may end afterwards)
-            return
-        learner = self.learner
-        values = {"policy": self.get_parameter("policy").value,
-                  "policy_version": learner.version if learner else -1,
-                  "training_state": learner.state if learner else (
-                      "refused" if self.refusal else "inference_only"),
-                  "buffer_size": len(learner.buffer) if learner else 0,
-                  "updates_done": learner.updates_done if learner else 0,
-                  "frames": self.frames, "safe_commands": self.safe_commands,
-                  "last_reason": self.last_reason,
-                  "last_session": learner.last_message if learner else ""}
-        level = DiagnosticStatus.ERROR if self.refusal else DiagnosticStatus.OK
-        stamp = self._last_stamp or 0
-        self.status_pub.publish(ros_io.diagnostic_array("arl_planner", values, stamp,
+        core = self.core
+        if core is None or not self._entities:  # cleaned up or shut down (a session may end
+            return                               # afterwards)
+        values, error = core.status(self._param("policy"))
+        level = DiagnosticStatus.ERROR if error else DiagnosticStatus.OK
+        self.status_pub.publish(ros_io.diagnostic_array("arl_planner", values,
+                                                        core.watchdog.last_stamp or 0,
                                                         level=level))
 
 

@@ -142,14 +142,22 @@ def test_retrain_from_another_process_bumps_the_policy_version(probe, children, 
         return future.result()
 
     setter = probe.node.create_client(SetParameters, "/arl_planner/set_parameters")
-    param = Parameter("retrain.updates", Parameter.Type.INTEGER, 1_000_000).to_parameter_msg()
+    param = Parameter("retrain.updates", Parameter.Type.INTEGER, 100_000).to_parameter_msg()
     assert call(setter, SetParameters.Request(parameters=[param])).results[0].successful
-    bad = Parameter("retrain.updates", Parameter.Type.INTEGER, 0).to_parameter_msg()
-    assert not call(setter, SetParameters.Request(parameters=[bad])).results[0].successful
+    for bad in (0, 1_000_000):  # the cap: a session of hours is refused
+        msg = Parameter("retrain.updates", Parameter.Type.INTEGER, bad).to_parameter_msg()
+        assert not call(setter, SetParameters.Request(parameters=[msg])).results[0].successful
     retrain = probe.node.create_client(Trigger, "/arl_planner/retrain")
     assert call(retrain, Trigger.Request()).success
     second = call(retrain, Trigger.Request())
     assert not second.success and "session is running" in second.message, second.message
+    # ... and cancelled: it rolls back, so the version stays 2.
+    cancel = probe.node.create_client(Trigger, "/arl_planner/cancel_retrain")
+    answer = call(cancel, Trigger.Request())
+    assert answer.success and "rolls back" in answer.message, answer.message
+    probe.wait_for(lambda: ros_io.diagnostic_values(status[-1])["training_state"] == "cancelled",
+                   "the session cancelled", 30)
+    assert int(ros_io.diagnostic_values(status[-1])["policy_version"]) == 2
 
 
 def test_arl_stack_runs_episodes_and_stops_cleanly(checkpoint, ros_domain, tmp_path) -> None:
