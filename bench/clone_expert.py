@@ -21,7 +21,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from arl_planner.apps.models import load_model
+from arl_planner.apps.model_variants import load_model
 from arl_planner.contract.observation import default_layout
 from arl_planner.rl.td3 import TD3
 from arl_sim_bridge.env import ArlDrivingEnv

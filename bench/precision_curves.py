@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from arl_planner.apps.experiment import train_model
-from arl_planner.apps.models import load_model
+from arl_planner.apps.model_variants import load_model
 from arl_planner.bag.plots import pyplot
 
 PRECISIONS = ("fp32", "bf16")

@@ -48,7 +48,7 @@ def _demo(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     """Train a model variant offline."""
     from arl_planner.apps.experiment import train_model
-    from arl_planner.apps.models import load_model
+    from arl_planner.apps.model_variants import load_model
 
     overrides: dict = {}
     for key in ("steps", "scenario", "seed"):

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arl_planner.apps.models import ModelConfig
+from arl_planner.apps.model_variants import ModelConfig
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import default_layout
 from arl_planner.rl.checkpoint import load_trainable

@@ -32,7 +32,7 @@ import numpy as np
 
 from arl_planner.apps.evaluation import RULE_DRIVERS, evaluate
 from arl_planner.apps.experiment import train_model
-from arl_planner.apps.models import ModelConfig, load_model
+from arl_planner.apps.model_variants import ModelConfig, load_model
 from arl_planner.bag.plots import pyplot
 
 BUDGETS = {"quarter": 4, "full": 1}

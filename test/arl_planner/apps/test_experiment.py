@@ -7,7 +7,7 @@ import pytest
 from arl_planner.apps.cli import main
 from arl_planner.apps.evaluation import evaluate, format_table
 from arl_planner.apps.experiment import train_model
-from arl_planner.apps.models import load_model
+from arl_planner.apps.model_variants import load_model
 from arl_planner.rl.td3 import TD3
 
 

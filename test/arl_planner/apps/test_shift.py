@@ -9,7 +9,7 @@ from arl_planner.apps import reproduce as repro
 from arl_planner.apps import shift
 from arl_planner.apps.cli import main
 from arl_planner.apps.experiment import train_model
-from arl_planner.apps.models import load_model
+from arl_planner.apps.model_variants import load_model
 
 
 def test_deploys_both_arms_on_the_same_maps_and_reuses_them(tmp_path, capsys, tiny_model):

@@ -153,7 +153,7 @@ def test_init_false_fields_are_state_not_configuration():
 
 
 def test_every_configuration_field_is_documented():
-    from arl_planner.apps.models import ModelConfig
+    from arl_planner.apps.model_variants import ModelConfig
     from arl_planner.contract import topics
     from arl_planner.rl.adaptive import AdaptiveConfig
     from arl_planner.rl.td3 import TD3Config

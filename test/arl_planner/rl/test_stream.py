@@ -9,7 +9,7 @@ import torch
 from arl_planner.contract.config import ConfigError
 from arl_planner.contract.topics import default_topics, parse_topics
 from arl_planner.rl.checkpoint import PolicyInfo
-from arl_planner.rl.learner import OnlineLearner
+from arl_planner.rl.online_learner import OnlineLearner
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 from arl_planner.rl.td3 import TD3, TD3Config
 
