@@ -15,6 +15,8 @@ import bisect
 import itertools
 import time
 import warnings
+from collections import OrderedDict
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,20 +41,27 @@ AGREEMENT_TOLERANCE = 0.1
 """A candidate action agrees with the recorded one when no axis differs by more than this."""
 
 
+FRAME_WINDOW = 1000
+"""Frames, commands and step reports waiting for their partners (they travel on different
+topics, so they may arrive out of step) are kept for this many stamps at most: what reading
+frames holds, whatever the bag's length."""
+
+
 @dataclass
 class Recording:
-    """The decoded content of a bag that evaluation needs.
+    """The decoded content of a bag that evaluation needs (no frames: those stream past, see
+    :func:`evaluate_bag` and :func:`bag_transitions`).
 
     Attributes:
-        scan: What the bag scan found (files, types, counts, where it stopped).
+        scan: What the bag scan found (files, types, counts, where it stopped, damage).
         episodes: The step and outcome reports, joined.
         steps: ``(stamp_ns, values)`` of every step report.
         odom: Ego ``(x, y)`` per frame stamp.
         roads: ``(stamp_ns, [polyline (n, 2)])`` of every road message.
-        frames: Complete frames by stamp (only when asked for).
-        commands: The planner's first ``/arl/cmd`` axes per stamp they answer (when asked for).
         versions: ``(stamp_ns, policy_version)`` of every planner status, in bag order.
         skipped: Topics whose message type is unknown here (their messages are skipped).
+        damaged_episodes: Episodes left out of ``episodes`` because some of their step
+            reports were in a damaged part of the bag.
     """
 
     scan: BagScan
@@ -60,24 +69,31 @@ class Recording:
     steps: list[tuple[int, dict[str, str]]] = field(default_factory=list)
     odom: dict[int, tuple[float, float]] = field(default_factory=dict)
     roads: list[tuple[int, list[np.ndarray]]] = field(default_factory=list)
-    frames: dict[int, ros_io.FrameMessages] = field(default_factory=dict)
-    commands: dict[int, np.ndarray] = field(default_factory=dict)
     versions: list[tuple[int, int]] = field(default_factory=list)
     skipped: dict[str, str] = field(default_factory=dict)
+    damaged_episodes: list[int] = field(default_factory=list)
 
 
-def load_recording(path: Path, *, frames: bool = False) -> Recording:
-    """Read a bag; with ``frames``, also the planner's frames and commands.
+Event = tuple[str, int, Any]
+"""What :func:`_read` yields with ``frames``: ``("frame", stamp, FrameMessages)`` once a frame is
+complete, ``("cmd", stamp, axes)`` per command and ``("step", stamp, values)`` per step
+report, in bag order."""
+
+
+def _read(rec: Recording, *, frames: bool) -> Iterator[Event]:
+    """Read ``rec``'s bag into ``rec``; with ``frames``, also yield the frames, commands and
+    step reports as they complete (none is kept here).
 
     Raises:
         BagError: If the bag cannot be read, or lacks topics the evaluation needs (all are
-            listed).
+            listed); at the end, after what was read was yielded.
     """
+    path = rec.scan.path
     topics = default_topics().topics
     wanted = METRIC_TOPICS + PLOT_TOPICS + VERSION_TOPICS + (POLICY_TOPICS if frames else ())
     key_of = {topics[k].name: k for k in wanted}
-    rec = Recording(open_bag(path))
-    assembler = FrameAssembler(FRAME_TOPICS, keep=10_000)
+    assembler = FrameAssembler(FRAME_TOPICS, keep=FRAME_WINDOW)
+    outcomes: list[dict[str, str]] = []
     for topic, log_ns, raw in iter_messages(rec.scan):
         key = key_of.get(topic)
         if key is None:
@@ -91,19 +107,22 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
             continue
         if key in FRAME_TOPICS and frames:
             try:
-                stamp = ros_io.stamp_of(msg)
+                stamp = ros_io.stamp_of(msg, key)
             except ValueError as exc:
                 raise BagError(f"bag {path}: the {topic} message logged at {log_ns} ns is "
                                f"malformed: {exc}") from exc
             parts = assembler.add(key, stamp, msg)
             if parts is not None:
-                rec.frames[stamp] = ros_io.FrameMessages(**parts)
+                yield "frame", stamp, ros_io.FrameMessages(**parts)
         if key == "episode_step":
             stamp, values = ros_io.from_time(msg.header.stamp), ros_io.diagnostic_values(msg)
             rec.steps.append((stamp, values))
             rec.episodes.step(values, stamp)
+            if frames:
+                yield "step", stamp, values
         elif key == "episode_outcome":
-            rec.episodes.outcome(ros_io.diagnostic_values(msg))
+            outcomes.append(ros_io.diagnostic_values(msg))
+            rec.episodes.outcome(outcomes[-1])
         elif key == "odom":
             position = msg.pose.pose.position
             rec.odom[ros_io.from_time(msg.header.stamp)] = (position.x, position.y)
@@ -114,16 +133,15 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
             version = ros_io.diagnostic_values(msg).get("policy_version", "")
             if version.lstrip("-").isdigit():  # a status without a version says nothing here
                 rec.versions.append((ros_io.from_time(msg.header.stamp), int(version)))
-        elif key == "cmd":  # the first answer counts, as in the bridge (later: watchdog stops)
-            rec.commands.setdefault(ros_io.from_time(msg.header.stamp),
-                                    np.array(msg.axes, np.float32))
+        elif key == "cmd":
+            yield "cmd", ros_io.from_time(msg.header.stamp), np.array(msg.axes, np.float32)
     for topic, msgtype in rec.scan.types.items():
         try:
             ros_io.message_type(msgtype)
         except ValueError:
             rec.skipped[topic] = msgtype
             warnings.warn(f"topic {topic}: message type {msgtype!r} is unknown here; its "
-                          f"{rec.scan.counts[topic]} messages are skipped", stacklevel=2)
+                          f"{rec.scan.counts[topic]} messages are skipped", stacklevel=3)
     needed = METRIC_TOPICS + (POLICY_TOPICS if frames else ())
     missing = sorted(topics[k].name for k in needed if topics[k].name not in rec.scan.counts
                      or topics[k].name in rec.skipped)
@@ -131,6 +149,42 @@ def load_recording(path: Path, *, frames: bool = False) -> Recording:
         raise BagError(f"bag {path} lacks the topics {missing}, which "
                        f"{'--policy / --from-bag need' if frames else 'evaluation needs'}; it "
                        f"holds {sorted(rec.scan.counts)}")
+    if rec.scan.damaged:
+        _leave_out_damaged_episodes(rec, outcomes)
+
+
+def _leave_out_damaged_episodes(rec: Recording, outcomes: list[dict[str, str]]) -> None:
+    """Rebuild ``rec.episodes`` without the episodes whose step reports were lost to damage
+    (their metrics cannot be computed); they are listed in ``rec.damaged_episodes``."""
+    have: dict[int, set[int]] = {}
+    for _, values in rec.steps:
+        have.setdefault(int(values["episode"]), set()).add(int(values["step"]))
+    lost = sorted({int(v["episode"]) for v in outcomes
+                   if have.get(int(v["episode"]), set()) != set(range(1, int(v["steps"]) + 1))})
+    if not lost:
+        return
+    episodes = EpisodeBuilder()
+    for stamp, values in rec.steps:
+        if int(values["episode"]) not in lost:
+            episodes.step(values, stamp)
+    for values in outcomes:
+        if int(values["episode"]) not in lost:
+            episodes.outcome(values)
+    episodes.dt = rec.episodes.dt
+    rec.episodes, rec.damaged_episodes = episodes, lost
+
+
+def load_recording(path: Path, *, frames: bool = False) -> Recording:
+    """Read a bag's metrics, versions and plot data; with ``frames``, also check that its
+    frames and commands are there and readable (they are not kept).
+
+    Raises:
+        BagError: If the bag cannot be read, or lacks topics the evaluation needs (all are
+            listed).
+    """
+    rec = Recording(open_bag(path))
+    for _ in _read(rec, frames=frames):
+        pass
     return rec
 
 
@@ -185,20 +239,30 @@ def version_runs(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def evaluate_bag(path: Path, *, policy: Path | None = None) -> tuple[dict[str, Any], Recording]:
-    """Metrics of a recorded run (and, with ``policy``, the candidate's open-loop agreement).
+    """Metrics of a recorded run (and, with ``policy``, the candidate's open-loop agreement,
+    computed while the frames stream past: memory does not grow with the bag).
 
     Returns:
         The report (``summary`` is :func:`~arl_planner.rl.metrics.summarise`'s dict) and the
         decoded recording (for plots).
     """
+    compare = OpenLoop(policy) if policy is not None else None
     start = time.perf_counter()
-    rec = load_recording(path, frames=policy is not None)
+    rec = Recording(open_bag(path))
+    for kind, stamp, item in _read(rec, frames=compare is not None):
+        assert compare is not None
+        if kind == "frame":
+            compare.frame(stamp, item)
+        elif kind == "cmd":
+            compare.command(stamp, item)
     records = rec.episodes.records()
-    read_s = time.perf_counter() - start
+    read_s = time.perf_counter() - start - (compare.seconds if compare else 0.0)
     size = sum(f.stat().st_size for f in rec.scan.files)
     versions = episode_versions(rec)
     report: dict[str, Any] = {
         "bag": str(path), "finalised": rec.scan.finalised, "stopped": rec.scan.stopped,
+        "damaged": [d.as_dict() for d in rec.scan.damaged],
+        "damaged_episodes": rec.damaged_episodes, "write_error": rec.scan.write_error,
         "messages": sum(rec.scan.counts.values()), "megabytes": round(size / 1e6, 3),
         "incomplete_episodes": rec.episodes.incomplete, "skipped_unknown_types": rec.skipped,
         "summary": summarise(records, dt=rec.episodes.dt or 0.1),
@@ -209,70 +273,177 @@ def evaluate_bag(path: Path, *, policy: Path | None = None) -> tuple[dict[str, A
         "read_s": round(read_s, 3)}
     report["trend"] = success_trend([r.outcome for r in records])
     report["versions"] = version_runs(report["episodes"])
-    if policy is not None:
-        report["policy"] = open_loop(rec, policy)
+    if compare is not None:
+        report["policy"] = compare.result()
     return report, rec
 
 
-def _observations(rec: Recording, stamps: list[int]) -> tuple[np.ndarray, list[int]]:
-    layout = default_layout()
-    obs, kept = [], []
-    for stamp in stamps:
-        try:
-            obs.append(build_observation(ros_io.frame_from_messages(rec.frames[stamp]), layout))
-        except ObservationError:
-            continue  # the planner answered such a frame with the safe stop, not the policy
-        kept.append(stamp)
-    return np.array(obs, dtype=np.float32).reshape(-1, layout.size), kept
+def _observation(msgs: ros_io.FrameMessages) -> np.ndarray | None:
+    """The observation of a frame; None for one the planner answers with the safe stop."""
+    try:
+        return build_observation(ros_io.frame_from_messages(msgs), default_layout())
+    except ObservationError:
+        return None
 
 
-def open_loop(rec: Recording, policy: Path) -> dict[str, Any]:
-    """Run a candidate policy on every recorded frame the planner answered; compare actions.
+def _bounded(table: OrderedDict[int, Any]) -> None:
+    while len(table) > FRAME_WINDOW:
+        table.popitem(last=False)
 
-    Returns agreement with the recorded ``/arl/cmd`` (mean |difference| per axis, the fraction
-    of frames where every axis is within :data:`AGREEMENT_TOLERANCE`) and the candidate critic's
-    Q-estimates of its own and of the recorded actions.
+
+class OpenLoop:
+    """A candidate policy run on every recorded frame the planner answered, compared with the
+    recorded action, as frames and commands stream past (fed in bag order, in any order of
+    topics).
+
+    The recorded action of a frame is the first ``/arl/cmd`` with its stamp (the one the bridge
+    applied; a later one is the watchdog's). A frame waits for its command, or a command for its
+    frame, for :data:`FRAME_WINDOW` stamps at most. Frames are evaluated in batches of
+    :data:`BATCH`; only sums are kept.
     """
-    import torch
 
-    from arl_planner.rl.checkpoint import load_trainable
+    BATCH = 256
 
-    agent, info = load_trainable(policy)
-    stamps = sorted(set(rec.frames) & set(rec.commands))
-    obs, stamps = _observations(rec, stamps)
-    if not stamps:
-        raise BagError("the bag has no frame answered by a command; nothing to compare")
-    recorded = np.stack([rec.commands[s] for s in stamps]).astype(np.float32)
-    candidate = np.clip(agent.actor.act(obs), -1.0, 1.0).astype(np.float32)
-    with torch.no_grad():
-        state = torch.as_tensor(obs, device=agent.device)
-        q_own = agent.critic.q1(state, torch.as_tensor(candidate, device=agent.device))
-        q_rec = agent.critic.q1(state, torch.as_tensor(recorded, device=agent.device))
-    diff = np.abs(candidate - recorded)
-    return {"policy": str(policy), "steps_trained": info.steps_trained, "frames": len(stamps),
-            "mean_abs_diff": {"steering": float(diff[:, 0].mean()),
-                              "throttle": float(diff[:, 1].mean())},
-            "agreement": float((diff.max(axis=1) <= AGREEMENT_TOLERANCE).mean()),
-            "tolerance": AGREEMENT_TOLERANCE,
-            "q_candidate_mean": float(q_own.mean()), "q_recorded_mean": float(q_rec.mean())}
+    def __init__(self, policy: Path) -> None:
+        from arl_planner.rl.checkpoint import load_trainable
+
+        self.policy = policy
+        self.agent, self.info = load_trainable(policy)
+        self.seconds = 0.0
+        """Time spent building observations and running the networks [s]."""
+        self._obs: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._cmds: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._compared: OrderedDict[int, None] = OrderedDict()
+        self._batch: list[tuple[np.ndarray, np.ndarray]] = []
+        self._n = self._agree = 0
+        self._diff = np.zeros(2)
+        self._q_own = self._q_rec = 0.0
+
+    def frame(self, stamp: int, msgs: ros_io.FrameMessages) -> None:
+        """A complete frame (a repeated one counts once)."""
+        if stamp in self._compared or stamp in self._obs:
+            return
+        start = time.perf_counter()
+        obs = _observation(msgs)
+        self.seconds += time.perf_counter() - start
+        if obs is None:
+            return
+        if stamp in self._cmds:
+            self._pair(stamp, obs, self._cmds.pop(stamp))
+        else:
+            self._obs[stamp] = obs
+            _bounded(self._obs)
+
+    def command(self, stamp: int, axes: np.ndarray) -> None:
+        """A recorded command (only the first one of a stamp counts)."""
+        if stamp in self._compared or stamp in self._cmds:
+            return
+        if stamp in self._obs:
+            self._pair(stamp, self._obs.pop(stamp), axes)
+        else:
+            self._cmds[stamp] = axes
+            _bounded(self._cmds)
+
+    def _pair(self, stamp: int, obs: np.ndarray, axes: np.ndarray) -> None:
+        self._compared[stamp] = None
+        _bounded(self._compared)
+        self._batch.append((obs, axes))
+        if len(self._batch) >= self.BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        import torch
+
+        if not self._batch:
+            return
+        start = time.perf_counter()
+        obs = np.stack([o for o, _ in self._batch]).astype(np.float32)
+        recorded = np.stack([a for _, a in self._batch]).astype(np.float32)
+        self._batch.clear()
+        candidate = np.clip(self.agent.actor.act(obs), -1.0, 1.0).astype(np.float32)
+        with torch.no_grad():
+            state = torch.as_tensor(obs, device=self.agent.device)
+            q_own = self.agent.critic.q1(state, torch.as_tensor(candidate,
+                                                                device=self.agent.device))
+            q_rec = self.agent.critic.q1(state, torch.as_tensor(recorded,
+                                                                device=self.agent.device))
+        diff = np.abs(candidate - recorded)
+        self._n += len(obs)
+        self._diff += diff.sum(axis=0, dtype=np.float64)
+        self._agree += int((diff.max(axis=1) <= AGREEMENT_TOLERANCE).sum())
+        self._q_own += float(q_own.double().sum())
+        self._q_rec += float(q_rec.double().sum())
+        self.seconds += time.perf_counter() - start
+
+    def result(self) -> dict[str, Any]:
+        """Agreement with the recorded ``/arl/cmd`` (mean |difference| per axis, the fraction of
+        frames where every axis is within :data:`AGREEMENT_TOLERANCE`) and the candidate
+        critic's Q-estimates of its own and of the recorded actions.
+
+        Raises:
+            BagError: If no frame was answered by a command.
+        """
+        self._flush()
+        if not self._n:
+            raise BagError("the bag has no frame answered by a command; nothing to compare")
+        n = self._n
+        return {"policy": str(self.policy), "steps_trained": self.info.steps_trained,
+                "frames": n, "mean_abs_diff": {"steering": float(self._diff[0] / n),
+                                               "throttle": float(self._diff[1] / n)},
+                "agreement": self._agree / n, "tolerance": AGREEMENT_TOLERANCE,
+                "q_candidate_mean": self._q_own / n, "q_recorded_mean": self._q_rec / n}
 
 
-def bag_transitions(rec: Recording) -> list[Transition]:
-    """The replay transitions of a recording, joined as the planner joins them live."""
-    collector = TransitionCollector(keep=10_000)
-    steps = dict(rec.steps)
-    stamps = sorted(rec.frames)
-    obs, kept = _observations(rec, stamps)
-    out = []
-    for row, stamp in zip(obs, kept, strict=True):
-        items = [collector.observation(stamp, row, rec.frames[stamp].cmd_applied.axes)]
-        if stamp in steps:
+def bag_transitions(path: Path) -> Iterator[Transition]:
+    """The replay transitions of a bag, joined as the planner joins them live, yielded as they
+    complete while the bag streams past (memory does not grow with the bag).
+
+    Raises:
+        BagError: If the bag cannot be read or lacks the topics (at the end of the bag).
+    """
+    collector = TransitionCollector(keep=FRAME_WINDOW)
+    for kind, stamp, item in _read(Recording(open_bag(path)), frames=True):
+        transition = None
+        if kind == "frame":
+            obs = _observation(item)
+            if obs is not None:
+                transition = collector.observation(stamp, obs, item.cmd_applied.axes)
+        elif kind == "step":
             try:
-                items.append(collector.step(stamp, steps[stamp]))
+                transition = collector.step(stamp, item)
             except ValueError as exc:  # a bad report loses its transition, not the bag
                 warnings.warn(f"skipped the step report at {stamp} ns: {exc}", stacklevel=2)
-        out += [item for item in items if item is not None]
-    return out
+        if transition is not None:
+            yield transition
+
+
+class _TransitionTable:
+    """Transitions in float32 blocks (what a replay buffer holds, without per-object cost)."""
+
+    BLOCK = 4096
+
+    def __init__(self, state_dim: int, action_dim: int) -> None:
+        self.dims = (state_dim, action_dim, state_dim, 1, 1)
+        self.blocks: list[list[np.ndarray]] = []
+        self.n = 0
+
+    def add(self, t: Transition) -> None:
+        row = self.n % self.BLOCK
+        if row == 0:
+            self.blocks.append([np.zeros((self.BLOCK, d), np.float32) for d in self.dims])
+        for array, value in zip(self.blocks[-1], (t.state, t.action, t.next_state, t.reward,
+                                                  float(t.done)), strict=True):
+            array[row] = value
+        self.n += 1
+
+    def into(self, buffer: Any) -> None:
+        """Add every transition to ``buffer`` in order, freeing the blocks as it goes."""
+        left = self.n
+        while self.blocks:
+            arrays = self.blocks.pop(0)
+            rows = min(self.BLOCK, left)
+            buffer.add_batch(*(a[:rows] for a in arrays))
+            left -= rows
 
 
 def format_bag_report(report: dict[str, Any]) -> str:
@@ -280,6 +451,15 @@ def format_bag_report(report: dict[str, Any]) -> str:
     s = report["summary"]
     lines = [f"bag {report['bag']}: {s['episodes']} episodes, {report['messages']} messages, "
              f"{report['megabytes']} MB, read in {report['read_s']} s"]
+    if report.get("write_error"):
+        lines.append(f"  the recording ended on a write error: {report['write_error']}")
+    for damage in report.get("damaged", []):
+        lost = "" if damage["messages"] is None else f", {damage['messages']} messages lost"
+        lines.append(f"  damaged, skipped: {damage['file']} at byte {damage['offset']} "
+                     f"({damage['length']} bytes): {damage['what']}{lost}")
+    if report.get("damaged_episodes"):
+        lines.append(f"  episodes left out (step reports in the damaged parts): "
+                     f"{report['damaged_episodes']}")
     if report["stopped"]:
         lines.append(f"  recovered up to the damage: {report['stopped']}")
     if report["incomplete_episodes"]:
@@ -379,7 +559,8 @@ def plot_bag(report: dict[str, Any], rec: Recording, out: Path, *,
 def train_from_bags(bags: list[Path], init: Path, out: Path, *, updates: int,
                     seed: int = 0) -> dict[str, Any]:
     """Offline batch learning from logged drives: fill a replay buffer with every recorded
-    transition of ``bags`` and run ``updates`` TD3 updates, starting from checkpoint ``init``.
+    transition of ``bags`` (streamed: no bag's frames are held) and run ``updates`` TD3
+    updates, starting from checkpoint ``init``.
 
     Returns:
         A summary: transitions, the critic loss of the first and of the last update chunk, and
@@ -395,13 +576,16 @@ def train_from_bags(bags: list[Path], init: Path, out: Path, *, updates: int,
     if updates < 1:
         raise ValueError(f"updates={updates}, expected >= 1")
     layout = default_layout()
-    transitions = [t for bag in bags for t in bag_transitions(load_recording(bag, frames=True))]
-    if not transitions:
+    table = _TransitionTable(layout.size, 2)
+    for bag in bags:
+        for t in bag_transitions(bag):
+            table.add(t)
+    if not table.n:
         raise BagError(f"the bags {[str(b) for b in bags]} hold no complete transition")
     agent, info = load_trainable(init, layout=layout)
-    buffer = ReplayBuffer(layout.size, 2, len(transitions), seed=seed)
-    for t in transitions:
-        buffer.add(t.state, t.action, t.next_state, t.reward, t.done)
+    buffer = ReplayBuffer(layout.size, 2, table.n, seed=seed)
+    transitions = table.n
+    table.into(buffer)
     chunk = max(1, updates // 10)
     losses, done = [], 0
     while done < updates:
@@ -412,7 +596,7 @@ def train_from_bags(bags: list[Path], init: Path, out: Path, *, updates: int,
                               "train_avg_reward": info.train_avg_reward,
                               "steps_trained": info.steps_trained,
                               "offline": {"from_bags": [str(b) for b in bags], "init": str(init),
-                                          "transitions": len(transitions), "updates": updates,
+                                          "transitions": transitions, "updates": updates,
                                           "seed": seed}})
-    return {"transitions": len(transitions), "updates": updates,
+    return {"transitions": transitions, "updates": updates,
             "critic_loss_first": losses[0], "critic_loss_last": losses[-1], "out": str(out)}

@@ -17,7 +17,7 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
              should_stop: Callable[[], bool] = lambda: False,
              echo: Callable[[str], None] = print) -> dict[str, Any]:
     """Publish the bag's messages (raw CDR) with the recorded gaps between them divided by
-    ``rate``; return the counts.
+    ``rate``; return the counts (and the damaged parts of the bag, which were skipped).
 
     The publishers of the topics ``metadata.yaml`` lists are created first, then playing waits
     ``delay`` s, so that subscribers have matched before the first message (a bag that was not
@@ -90,4 +90,4 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     return {"bag": str(path), "published": sum(sent.values()), "per_topic": sent,
-            "stopped": scan.stopped}
+            "stopped": scan.stopped, "damaged": [str(d) for d in scan.damaged]}

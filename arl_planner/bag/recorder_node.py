@@ -5,7 +5,10 @@ Subscriptions take the raw CDR bytes (``raw=True``), which go into the bag uncha
 subscribed at once with their QoS; any other topic in the ``topics`` parameter is subscribed
 as soon as discovery tells its type. SIGINT and SIGTERM close the bag; a chunk ends every
 ``flush_period`` seconds, so after a ``kill -9`` the MCAP file is readable up to its last complete
-chunk (``arl bag eval`` reads it).
+chunk (``arl bag eval`` reads it). A write that fails (a full disk, a file size limit) stops the
+recording with an error that says so: the bag then ends at its last complete chunk, as a valid
+MCAP file, with a ``metadata.yaml`` listing what it holds (when even that fits), and the node
+exits with code 1.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.executors import Executor
 from rclpy.node import Node
 
-from arl_planner.bag.bag import BagWriter, check_run_name, default_run_name
+from arl_planner.bag.bag import BagWriteError, BagWriter, check_run_name, default_run_name
 from arl_planner.contract.topics import QosSpec, default_topics
 from arl_planner.ros import ros_io
 from arl_planner.ros.node_main import run_node
@@ -33,11 +36,18 @@ DRAIN_TIMEOUT s)."""
 
 
 class Recorder(Node):
-    """Records every topic of its ``topics`` parameter into ``<bag_dir>/<run>/``."""
+    """Records every topic of its ``topics`` parameter into ``<bag_dir>/<run>/``.
 
-    def __init__(self) -> None:
+    Args:
+        failures: Where a failed write (and a failed close) is noted, for the exit code.
+    """
+
+    def __init__(self, failures: list[str] | None = None) -> None:
         super().__init__(NODE_NAME)
         self.bag: BagWriter | None = None
+        self.failures = [] if failures is None else failures
+        self.write_failure: str | None = None
+        """Why recording stopped (the disk is full); None while it goes on."""
         known = default_topics()
         self._known = {spec.name: spec for spec in known.topics.values()}
         self.declare_parameter("topics", [spec.name for spec in known.topics.values()],
@@ -71,7 +81,7 @@ class Recorder(Node):
             raise
         if self._pending:
             self.create_timer(0.5, self._discover)
-        self.create_timer(self.get_parameter("flush_period").value, self.bag.flush)
+        self.create_timer(self.get_parameter("flush_period").value, self._flush)
         self.get_logger().info(f"recording {len(topics)} topics to {self.bag.path}")
 
     def _subscribe(self, topic: str, msgtype: str, qos: QosSpec) -> None:
@@ -81,11 +91,27 @@ class Recorder(Node):
         clock = self.get_clock()
 
         def on_message(raw: bytes) -> None:
-            write(topic, clock.now().nanoseconds, raw)
+            if self.write_failure is None:
+                try:
+                    write(topic, clock.now().nanoseconds, raw)
+                except BagWriteError as exc:
+                    self._write_failed(exc)
 
         self.create_subscription(ros_io.message_type(msgtype), topic, on_message,
                                  ros_io.qos_profile(qos, min_depth=ros_io.BURST_DEPTH),
                                  raw=True)
+
+    def _flush(self) -> None:
+        if self.bag is not None and self.write_failure is None:
+            try:
+                self.bag.flush()
+            except BagWriteError as exc:
+                self._write_failed(exc)
+
+    def _write_failed(self, exc: BagWriteError) -> None:
+        self.write_failure = str(exc)
+        self.failures.append(self.write_failure)
+        self.get_logger().error(f"recording stopped: {exc}")
 
     def _discover(self) -> None:
         types = dict(self.get_topic_names_and_types())
@@ -105,18 +131,33 @@ class Recorder(Node):
     def destroy_node(self) -> None:
         """Close the bag (summary, index, ``metadata.yaml``), then the node."""
         if self.bag is not None:
-            self.bag.close()
-            counts = dict(sorted(self.bag.counts.items()))
-            self.get_logger().info(f"closed {self.bag.path}: {sum(counts.values())} messages "
-                                   f"{counts}")
-            self.bag = None
+            bag, self.bag = self.bag, None
+            try:
+                bag.close()
+                counts = dict(sorted(bag.counts.items()))
+                self.get_logger().info(f"closed {bag.path}: {sum(counts.values())} messages "
+                                       f"{counts}")
+            except BagWriteError as exc:
+                written = {t: n for t, n in sorted(bag.written().items()) if n}
+                if self.write_failure is None:  # it failed while closing: say it all
+                    self.failures.append(str(exc))
+                    why = str(exc)
+                else:  # said when it failed: what is left to say is about metadata.yaml
+                    why = str(exc).removeprefix(self.write_failure).lstrip("; ")
+                self.get_logger().error(
+                    f"closed {bag.path} after a failed write: {sum(written.values())} messages "
+                    f"readable {written}, {bag.counts.total() - sum(written.values())} lost; "
+                    f"{why}")
         super().destroy_node()
 
 
 def _drain_after(stop: list[int], node: Recorder, executor: Executor) -> None:
-    """Spin until a signal is in ``stop``, then until the delivered messages are written."""
-    while not stop and rclpy.ok():
+    """Spin until a signal is in ``stop`` (or a write failed), then until the delivered
+    messages are written."""
+    while not stop and rclpy.ok() and node.write_failure is None:
         executor.spin_once(timeout_sec=0.1)
+    if node.write_failure is not None:
+        return
     assert node.bag is not None
     quiet_since, written = time.monotonic(), -1
     deadline = time.monotonic() + DRAIN_TIMEOUT
@@ -127,14 +168,22 @@ def _drain_after(stop: list[int], node: Recorder, executor: Executor) -> None:
 
 
 def main(args: list[str] | None = None) -> None:
-    """Record until SIGINT or SIGTERM, then write what has arrived and close the bag."""
+    """Record until SIGINT or SIGTERM, then write what has arrived and close the bag.
+
+    Raises:
+        SystemExit: With code 1 when the bag could not be written to its end (a full disk).
+    """
     # SIGINT / SIGTERM only set a flag, from before the first subscription on: the messages
     # DDS has already delivered (and acknowledged) to our subscriptions are written before
     # the bag closes, even when the signal comes while the node is still starting.
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda num, _frame: stop.append(num))
-    run_node(NODE_NAME, Recorder, args, spin=partial(_drain_after, stop), ros_signals=False)
+    failures: list[str] = []
+    run_node(NODE_NAME, partial(Recorder, failures), args, spin=partial(_drain_after, stop),
+             ros_signals=False)
+    if failures:  # logged as it happened
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":

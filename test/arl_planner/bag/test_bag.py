@@ -115,7 +115,7 @@ def test_the_driving_policy_agrees_with_itself_open_loop(recorded) -> None:
 
 def test_transitions_from_a_bag_chain_observations(recorded) -> None:
     path, records = recorded
-    transitions = bag_transitions(load_recording(path, frames=True))
+    transitions = list(bag_transitions(path))
     assert len(transitions) == sum(r.steps for r in records)
     assert sum(t.done for t in transitions) == sum(r.outcome != "timeout" for r in records)
     for a, b in itertools.pairwise(transitions):
