@@ -194,6 +194,27 @@ def _bag_play(args: argparse.Namespace) -> int:
     return 0
 
 
+def _size(text: str) -> tuple[int, int]:
+    """``--size``: ``WIDTHxHEIGHT`` in pixels."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 800x480") from None
+    if not (64 <= width <= 4096 and 64 <= height <= 4096):
+        raise argparse.ArgumentTypeError(f"{text!r}: each side must be 64..4096 px")
+    return width, height
+
+
+def _bag_render(args: argparse.Namespace) -> int:
+    """Render one recorded episode top-down to an MP4 or GIF."""
+    from arl_planner.bag.render import render_episode
+
+    summary = render_episode(args.bag, args.out, episode=args.episode, fps=args.fps,
+                             stride=args.stride, size=args.size, progress=not args.quiet)
+    print(json.dumps(summary))
+    return 0
+
+
 def _retrain(args: argparse.Namespace) -> int:
     """Force a training session on the planner and print its result."""
     from arl_planner.apps.stack import retrain
@@ -304,7 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     stack.add_argument("--run", help="bag name (default run-<UTC time>); never overwritten")
     stack.set_defaults(func=_stack)
 
-    bag = sub.add_parser("bag", help="recorded runs: evaluate or replay a bag")
+    bag = sub.add_parser("bag", help="recorded runs: evaluate, replay or render a bag")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)
     bag_eval = bag_sub.add_parser("eval", help="metrics and plots of a recorded run")
     bag_eval.add_argument("bag", type=Path, help="rosbag2 directory (bags/<run>) or .mcap file")
@@ -322,6 +343,20 @@ def build_parser() -> argparse.ArgumentParser:
     bag_play.add_argument("--delay", type=float, default=1.0,
                           help="seconds between creating the publishers and the first message")
     bag_play.set_defaults(func=_bag_play)
+    bag_render = bag_sub.add_parser("render", help="draw one recorded episode top-down to an "
+                                    "MP4 or GIF, from the bag alone")
+    bag_render.add_argument("bag", type=Path, help="rosbag2 directory (bags/<run>) or .mcap file")
+    bag_render.add_argument("--episode", type=int,
+                            help="episode number (default: the bag's first finished one)")
+    bag_render.add_argument("--out", type=Path, help="file.mp4 or file.gif (default "
+                            "out/render/<run>-episode<K>.mp4, .gif without ffmpeg)")
+    bag_render.add_argument("--fps", type=float, default=10.0,
+                            help="video frames per second (10 with --stride 1: real time)")
+    bag_render.add_argument("--stride", type=int, default=1, help="draw every N-th frame")
+    bag_render.add_argument("--size", type=_size, default=(800, 480), metavar="WxH",
+                            help="frame size in pixels (default 800x480)")
+    bag_render.add_argument("--quiet", action="store_true", help="no progress bar")
+    bag_render.set_defaults(func=_bag_render)
 
     retrain = sub.add_parser("retrain", help="force a training session on the planner "
                              "(~/retrain) and wait for its result")

@@ -1,0 +1,604 @@
+"""Episode videos from a bag alone (``arl bag render``): one recorded episode drawn top-down.
+
+Everything drawn comes from the bag: the road (``/arl/viz/road``), the traffic boxes
+(``/arl/viz/markers``, published once a second, so each box is interpolated between two
+arrays), the ego's box at its odometry, the lidar rays and the side detector's two beams, the
+route (the centerline ahead and the checkpoints), with an overlay of the episode time, speed,
+steering and throttle (the applied command), the reward so far, the outcome and the policy
+version (the planner's status). An episode's frames are the stamps of its step reports, as
+``arl bag eval`` cuts a bag. Reading takes two passes over the file (the step reports say
+which frames to keep), so memory holds one episode, whatever the bag's length.
+
+Output: MP4 (H.264 through the ``imageio-ffmpeg`` wheel's own ffmpeg) or GIF (Pillow).
+"""
+
+from __future__ import annotations
+
+import bisect
+import importlib
+import math
+import struct
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from arl_planner.bag.bag import BagError, decode, iter_messages, open_bag
+from arl_planner.contract.config import config_dir, load_yaml
+from arl_planner.contract.topics import default_topics
+from arl_planner.ros import ros_io
+
+TOPICS = default_topics().topics
+EGO_BOX_FALLBACK = (4.5, 1.8)
+"""Ego length and width [m] when ``msg_configs/sim.yaml`` cannot be read: no topic carries
+the ego's size, so the drawing uses the shipped default car's."""
+HOLD_LAST_S = 1.0
+"""The last frame (with the outcome) is held this long."""
+VIEW_M = 70.0
+"""Width of the view [m], centred on the ego."""
+
+
+def ego_box() -> tuple[float, float]:
+    """Length and width of the default ego car (``msg_configs/sim.yaml``)."""
+    try:
+        ego = load_yaml(config_dir() / "sim.yaml")["ego"]
+        return float(ego["length"]), float(ego["width"])
+    except (OSError, KeyError, TypeError, ValueError):
+        return EGO_BOX_FALLBACK
+
+
+def ffmpeg_available() -> bool:
+    """Whether MP4 can be written (the ``imageio-ffmpeg`` wheel brings its own ffmpeg)."""
+    try:
+        ffmpeg: Any = importlib.import_module("imageio_ffmpeg")  # untyped
+        return bool(ffmpeg.get_ffmpeg_exe())
+    except (ImportError, RuntimeError, OSError):
+        return False
+
+
+@dataclass
+class Scan:
+    """A LaserScan's beams in ``base_link``."""
+
+    angles: np.ndarray
+    ranges: np.ndarray
+    range_max: float
+
+
+@dataclass
+class Box:
+    """A traffic marker's box in ``map``."""
+
+    x: float
+    y: float
+    yaw: float
+    length: float
+    width: float
+    rgba: tuple[float, float, float, float]
+
+
+@dataclass
+class Episode:
+    """What the video of one episode draws, read from a bag.
+
+    Attributes:
+        episode: The episode number (the bridge's count).
+        stamps: Its frame stamps [ns] in order: the first frame, then one per step.
+        odom: ``(x, y, yaw, speed)`` per stamp.
+        lidar, side: The scans per stamp.
+        centerline, checkpoints: The route's poses ``(n, 2)`` per stamp.
+        command: ``(steering, throttle)`` applied per stamp.
+        reward: The episode's reward so far per stamp (0 at its first frame).
+        traffic: ``(stamp, {(ns, id): Box})`` of every traffic array near the episode.
+        road: ``(polyline (n, 2), rgba, width)`` of the road's markers.
+        outcome: The outcome report's values (None when the bag lacks it).
+        versions: ``(stamp, policy_version)`` of the planner's statuses, in stamp order.
+        policy: The policy name of the planner's status ("" without one).
+    """
+
+    episode: int
+    stamps: list[int]
+    odom: dict[int, tuple[float, float, float, float]] = field(default_factory=dict)
+    lidar: dict[int, Scan] = field(default_factory=dict)
+    side: dict[int, Scan] = field(default_factory=dict)
+    centerline: dict[int, np.ndarray] = field(default_factory=dict)
+    checkpoints: dict[int, np.ndarray] = field(default_factory=dict)
+    command: dict[int, tuple[float, float]] = field(default_factory=dict)
+    reward: dict[int, float] = field(default_factory=dict)
+    traffic: list[tuple[int, dict[tuple[str, int], Box]]] = field(default_factory=list)
+    road: list[tuple[np.ndarray, tuple[float, float, float, float], float]] = field(
+        default_factory=list)
+    outcome: dict[str, str] | None = None
+    versions: list[tuple[int, int]] = field(default_factory=list)
+    policy: str = ""
+
+    def version_at(self, stamp: int) -> int | None:
+        """The policy version live at ``stamp``: the latest status at or before it (the first
+        status when none is that early; None without any)."""
+        if not self.versions:
+            return None
+        i = bisect.bisect_right([s for s, _ in self.versions], stamp) - 1
+        return self.versions[max(i, 0)][1]
+
+    def traffic_at(self, stamp: int) -> list[Box]:
+        """The traffic boxes at ``stamp``, each interpolated between the arrays before and
+        after it when both hold it (the bridge publishes them once a second)."""
+        if not self.traffic:
+            return []
+        stamps = [s for s, _ in self.traffic]
+        i = bisect.bisect_right(stamps, stamp) - 1
+        if i < 0:
+            return list(self.traffic[0][1].values())
+        t0, before = self.traffic[i]
+        if i + 1 >= len(self.traffic) or t0 == stamp:
+            return list(before.values())
+        t1, after = self.traffic[i + 1]
+        f = (stamp - t0) / (t1 - t0)
+        out = []
+        for key, a in before.items():
+            b = after.get(key)
+            if b is None or math.hypot(b.x - a.x, b.y - a.y) > 60.0:  # gone, or a new episode
+                out.append(a)
+                continue
+            dyaw = math.remainder(b.yaw - a.yaw, math.tau)
+            out.append(Box(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.yaw + f * dyaw,
+                           a.length, a.width, a.rgba))
+        return out
+
+
+_ARRAYS = {TOPICS["markers"].name, TOPICS["road_markers"].name}
+
+
+def raw_stamp(topic: str, raw: bytes) -> int | None:
+    """The header stamp [ns] of a raw little-endian CDR message, read without decoding it (a
+    MarkerArray's: its first marker's); None when it cannot be read so."""
+    offset = 8 if topic in _ARRAYS else 4
+    if len(raw) < offset + 8 or raw[1] != 1 or (offset == 8 and raw[4:8] == b"\0\0\0\0"):
+        return None
+    sec, nanosec = struct.unpack_from("<iI", raw, offset)
+    return sec * 1_000_000_000 + nanosec if sec >= 0 and nanosec < 1_000_000_000 else None
+
+
+def _xyyaw(pose: Any) -> tuple[float, float, float]:
+    return (float(pose.position.x), float(pose.position.y),
+            ros_io.quaternion_yaw(pose.orientation))
+
+
+def _scan(msg: Any) -> Scan:
+    ranges = np.asarray(msg.ranges, dtype=float)
+    angles = msg.angle_min + msg.angle_increment * np.arange(len(ranges))
+    return Scan(angles, ranges, float(msg.range_max))
+
+
+def _poses(msg: Any) -> np.ndarray:
+    return np.array([(p.pose.position.x, p.pose.position.y) for p in msg.poses],
+                    dtype=float).reshape(-1, 2)
+
+
+def _rgba(color: Any) -> tuple[float, float, float, float]:
+    return (float(color.r), float(color.g), float(color.b), float(color.a) or 1.0)
+
+
+def _boxes(msg: Any) -> dict[tuple[str, int], Box]:
+    out = {}
+    for m in msg.markers:
+        if m.action == 0 and m.type == 1:  # ADD, CUBE
+            x, y, yaw = _xyyaw(m.pose)
+            out[(m.ns, m.id)] = Box(x, y, yaw, float(m.scale.x), float(m.scale.y),
+                                    _rgba(m.color))
+    return out
+
+
+def _road(msg: Any) -> list[tuple[np.ndarray, tuple[float, float, float, float], float]]:
+    return [(np.array([(p.x, p.y) for p in m.points], dtype=float), _rgba(m.color),
+             float(m.scale.x)) for m in msg.markers
+            if m.action == 0 and m.type == 4 and len(m.points) >= 2]  # ADD, LINE_STRIP
+
+
+def episodes_of(path: Path) -> tuple[dict[int, list[int]], dict[int, list[float]],
+                                     dict[int, dict[str, str]], list[tuple[int, int]], str]:
+    """First pass: per episode its frame stamps and step rewards, the outcomes, the planner's
+    ``(stamp, policy_version)`` statuses and its policy name."""
+    scan = open_bag(path)
+    step_topic, outcome_topic = TOPICS["episode_step"].name, TOPICS["episode_outcome"].name
+    status_topic = TOPICS["planner_status"].name
+    steps: dict[int, list[tuple[int, int, int, float]]] = {}
+    outcomes: dict[int, dict[str, str]] = {}
+    versions: list[tuple[int, int]] = []
+    policy = ""
+    for topic, _, raw in iter_messages(scan):
+        if topic not in (step_topic, outcome_topic, status_topic):
+            continue
+        msg = decode(scan.types[topic], raw)
+        if msg is None:
+            continue
+        values = ros_io.diagnostic_values(msg)
+        try:
+            if topic == step_topic:
+                steps.setdefault(int(values["episode"]), []).append(
+                    (int(values["step"]), ros_io.from_time(msg.header.stamp),
+                     int(values["previous_stamp_ns"]), float(values["reward"])))
+            elif topic == outcome_topic:
+                outcomes[int(values["episode"])] = values
+            elif "policy_version" in values:
+                versions.append((ros_io.from_time(msg.header.stamp),
+                                 int(values["policy_version"])))
+                policy = values.get("policy", policy)
+        except (KeyError, ValueError):
+            continue  # a report without the fields: not one of the bridge's
+    stamps: dict[int, list[int]] = {}
+    rewards: dict[int, list[float]] = {}
+    for episode, rows in steps.items():
+        rows.sort()
+        stamps[episode] = [rows[0][2], *(r[1] for r in rows)]
+        rewards[episode] = [r[3] for r in rows]
+    return stamps, rewards, outcomes, sorted(versions), policy
+
+
+def load_episode(path: Path, episode: int | None = None) -> Episode:
+    """Read what the video of ``episode`` draws (default: the bag's first finished episode,
+    else its first).
+
+    Raises:
+        BagError: If the bag has no step reports, or not those of ``episode`` (the message
+            lists the episodes it has).
+    """
+    stamps, rewards, outcomes, versions, policy = episodes_of(path)
+    if not stamps:
+        raise BagError(f"bag {path} has no step reports ({TOPICS['episode_step'].name}): "
+                       "nothing says which frames make an episode")
+    if episode is None:
+        finished = [e for e in sorted(stamps) if e in outcomes]
+        episode = finished[0] if finished else min(stamps)
+    if episode not in stamps:
+        raise BagError(f"bag {path} has no episode {episode}; it has episodes "
+                       f"{sorted(stamps)}")
+    ep = Episode(episode, stamps[episode], outcome=outcomes.get(episode), versions=versions,
+                 policy=policy)
+    total = 0.0
+    ep.reward[ep.stamps[0]] = 0.0
+    for stamp, reward in zip(ep.stamps[1:], rewards[episode], strict=True):
+        total += reward
+        ep.reward[stamp] = total
+    _read_frames(path, ep)
+    if not ep.odom:
+        raise BagError(f"bag {path}: episode {episode} has no odometry "
+                       f"({TOPICS['odom'].name}) to draw")
+    return ep
+
+
+def _read_frames(path: Path, ep: Episode) -> None:
+    """Second pass: the frames of ``ep``'s stamps, the traffic near them and its road."""
+    scan = open_bag(path)
+    wanted = set(ep.stamps)
+    first, last = ep.stamps[0], ep.stamps[-1]
+    names = {TOPICS[k].name: k for k in ("odom", "lidar", "side", "centerline", "checkpoints",
+                                         "cmd_applied", "markers", "road_markers")}
+    road_stamp = -1
+    for topic, _, raw in iter_messages(scan):
+        key = names.get(topic)
+        if key is None:
+            continue
+        stamp = raw_stamp(topic, raw)
+        if stamp is None:  # not little-endian, or an empty array: decode to know
+            msg = decode(scan.types[topic], raw)
+            if msg is None or key in ("markers", "road_markers"):
+                continue
+            stamp = ros_io.from_time(msg.header.stamp)
+        if key == "road_markers":
+            if road_stamp <= stamp <= first:  # the road the episode started on
+                msg = decode(scan.types[topic], raw)
+                if msg is not None:
+                    ep.road, road_stamp = _road(msg), stamp
+            continue
+        if key == "markers":
+            if first - 2_000_000_000 <= stamp <= last + 2_000_000_000:
+                msg = decode(scan.types[topic], raw)
+                if msg is not None:
+                    ep.traffic.append((stamp, _boxes(msg)))
+            continue
+        if stamp not in wanted:
+            continue
+        msg = decode(scan.types[topic], raw)
+        if msg is None:
+            continue
+        if key == "odom":
+            x, y, yaw = _xyyaw(msg.pose.pose)
+            ep.odom[stamp] = (x, y, yaw, float(msg.twist.twist.linear.x))
+        elif key == "lidar":
+            ep.lidar[stamp] = _scan(msg)
+        elif key == "side":
+            ep.side[stamp] = _scan(msg)
+        elif key == "centerline":
+            ep.centerline[stamp] = _poses(msg)
+        elif key == "checkpoints":
+            ep.checkpoints[stamp] = _poses(msg)
+        else:
+            axes = list(msg.axes)
+            ep.command[stamp] = (float(axes[0]), float(axes[1])) if len(axes) >= 2 else (
+                math.nan, math.nan)
+    ep.traffic.sort(key=lambda item: item[0])
+
+
+def _corners(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, length: np.ndarray,
+             width: np.ndarray) -> np.ndarray:
+    """(n, 4, 2) corners of boxes."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    dx = np.array([0.5, 0.5, -0.5, -0.5])[None, :] * length[:, None]
+    dy = np.array([0.5, -0.5, -0.5, 0.5])[None, :] * width[:, None]
+    return np.stack([x[:, None] + c[:, None] * dx - s[:, None] * dy,
+                     y[:, None] + s[:, None] * dx + c[:, None] * dy], axis=-1)
+
+
+OUTCOME_COLOURS = {"success": "#3fd26b", "timeout": "#f0c419"}
+
+
+class Renderer:
+    """Draws frames of an :class:`Episode` with matplotlib (Agg), reusing its artists.
+
+    Args:
+        episode: What to draw.
+        size: Frame width and height in pixels.
+    """
+
+    def __init__(self, episode: Episode, size: tuple[int, int] = (800, 480)) -> None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.collections import LineCollection, PolyCollection
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Polygon
+
+        self.ep = episode
+        self.size = size
+        self.length, self.width = ego_box()
+        dpi = 100
+        self.fig = Figure(figsize=(size[0] / dpi, size[1] / dpi), dpi=dpi, facecolor="#2b2b2b")
+        self.canvas = FigureCanvasAgg(self.fig)
+        ax = self.fig.add_axes((0.0, 0.0, 1.0, 1.0))
+        ax.set_facecolor("#2b2b2b")
+        ax.set_aspect("equal")
+        ax.set_axis_off()
+        self.ax = ax
+        self.half = (VIEW_M / 2, VIEW_M / 2 * size[1] / size[0])
+        road = episode.road
+        ax.add_collection(LineCollection([line for line, _, _ in road],
+                                         colors=[rgba for _, rgba, _ in road],
+                                         linewidths=[max(0.6, w * 6) for _, _, w in road],
+                                         zorder=1))
+        self.rays = LineCollection([], zorder=2)
+        ax.add_collection(self.rays)
+        self.side = LineCollection([], colors="#ff9f1c", linewidths=1.2, linestyles="dashed",
+                                   zorder=2)
+        ax.add_collection(self.side)
+        (self.route,) = ax.plot([], [], color="#3fd26b", lw=2.0, alpha=0.8, zorder=3)
+        (self.checks,) = ax.plot([], [], "D", color="#e056fd", ms=6, zorder=3)
+        self.traffic = PolyCollection([], zorder=4, edgecolors="black", linewidths=0.5)
+        ax.add_collection(self.traffic)
+        self.ego = Polygon(np.zeros((4, 2)), closed=True, facecolor="#ff4757",
+                           edgecolor="white", lw=1.0, zorder=5)
+        ax.add_patch(self.ego)
+        self.font, self.big_font = _fonts(size)
+
+    def frame(self, index: int) -> np.ndarray:
+        """The RGB image ``(height, width, 3)`` of frame ``index`` of the episode."""
+        ep = self.ep
+        stamp = ep.stamps[index]
+        x, y, yaw, speed = ep.odom.get(stamp) or self._nearest_odom(index)
+        hx, hy = self.half
+        self.ax.set_xlim(x - hx, x + hx)
+        self.ax.set_ylim(y - hy, y + hy)
+        self.ego.set_xy(_corners(np.array([x]), np.array([y]), np.array([yaw]),
+                                 np.array([self.length]), np.array([self.width]))[0])
+        boxes = ep.traffic_at(stamp)
+        if boxes:
+            arr = np.array([(b.x, b.y, b.yaw, b.length, b.width) for b in boxes])
+            self.traffic.set_verts(list(_corners(*arr.T)))
+            self.traffic.set_facecolor([b.rgba for b in boxes])
+        else:
+            self.traffic.set_verts([])
+        self._scan_rays(ep.lidar.get(stamp), x, y, yaw)
+        side = ep.side.get(stamp)
+        if side is not None:
+            ends = self._ends(side, x, y, yaw, np.minimum(side.ranges, 12.0))
+            self.side.set_segments([[(x, y), tuple(e)] for e in ends])
+        route = ep.centerline.get(stamp)
+        self.route.set_data(*(route.T if route is not None else ([], [])))
+        checks = ep.checkpoints.get(stamp)
+        self.checks.set_data(*(checks.T if checks is not None else ([], [])))
+        steer, throttle = ep.command.get(stamp, (math.nan, math.nan))
+        version = ep.version_at(stamp)
+        final = index == len(ep.stamps) - 1
+        outcome = (ep.outcome or {}).get("outcome", "?") if final else "running"
+        text = (f"episode {ep.episode}  t {(stamp - ep.stamps[0]) / 1e9:6.1f} s  "
+                f"step {index}/{len(ep.stamps) - 1}\n"
+                f"speed    {speed * 3.6:5.1f} km/h\n"
+                f"steering {steer:+.2f}   throttle {throttle:+.2f}\n"
+                f"reward   {ep.reward.get(stamp, math.nan):8.2f}\n"
+                f"outcome  {outcome}\n"
+                f"policy   {ep.policy or '?'} v{'?' if version is None else version}")
+        self.canvas.draw()
+        image = np.asarray(self.canvas.buffer_rgba())[:, :, :3].copy()
+        return self._overlay(image, text, outcome if final else "",
+                             index / max(len(ep.stamps) - 1, 1))
+
+    def _overlay(self, image: np.ndarray, text: str, banner: str, done: float) -> np.ndarray:
+        """The text box, the outcome banner and the progress bar, drawn with Pillow (much
+        faster than matplotlib's text)."""
+        from PIL import Image, ImageDraw
+
+        height, width = image.shape[:2]
+        pil = Image.fromarray(image)
+        draw = ImageDraw.Draw(pil)
+        pad = max(3, width // 160)
+        left, top, right, bottom = draw.multiline_textbbox((pad * 2, pad * 2), text,
+                                                           font=self.font)
+        box = image[max(top - pad, 0):bottom + pad, max(left - pad, 0):right + pad]
+        box //= 3  # a darkened box behind the text
+        pil = Image.fromarray(image)
+        draw = ImageDraw.Draw(pil)
+        draw.multiline_text((pad * 2, pad * 2), text, fill=(255, 255, 255), font=self.font)
+        if banner:
+            draw.text((width // 2, height // 5), banner.upper().replace("_", " "),
+                      fill=OUTCOME_COLOURS.get(banner, "#ff4757"), font=self.big_font,
+                      anchor="mm", stroke_width=2, stroke_fill=(0, 0, 0))
+        out = np.asarray(pil).copy()
+        out[height - max(3, height // 100):, :round(done * width)] = (63, 210, 107)
+        return out
+
+    def _nearest_odom(self, index: int) -> tuple[float, float, float, float]:
+        for stamp in [*reversed(self.ep.stamps[:index]), *self.ep.stamps[index:]]:
+            if stamp in self.ep.odom:
+                return self.ep.odom[stamp]
+        raise BagError("no odometry in the episode")
+
+    @staticmethod
+    def _ends(scan: Scan, x: float, y: float, yaw: float, ranges: np.ndarray) -> np.ndarray:
+        angles = scan.angles + yaw
+        return np.column_stack([x + ranges * np.cos(angles), y + ranges * np.sin(angles)])
+
+    def _scan_rays(self, scan: Scan | None, x: float, y: float, yaw: float) -> None:
+        if scan is None:
+            self.rays.set_segments([])
+            return
+        ranges = np.where(np.isfinite(scan.ranges), scan.ranges, scan.range_max)
+        ranges = np.clip(ranges, 0.0, scan.range_max)
+        ends = self._ends(scan, x, y, yaw, ranges)
+        hit = ranges < scan.range_max * 0.999
+        self.rays.set_segments([[(x, y), tuple(e)] for e in ends])
+        self.rays.set_colors([(1.0, 0.3, 0.3, 0.8) if h else (0.8, 0.8, 0.8, 0.12)
+                              for h in hit])
+        self.rays.set_linewidth(np.where(hit, 1.2, 0.6).tolist())
+
+
+def _fonts(size: tuple[int, int]) -> tuple[Any, Any]:
+    """The overlay's monospace font and the banner's, scaled to the frame width (DejaVu, from
+    matplotlib's own fonts; Pillow's default font if they cannot be read)."""
+    import matplotlib
+    from PIL import ImageFont
+
+    fonts = Path(matplotlib.get_data_path()) / "fonts" / "ttf"
+    small = max(8, round(13 * size[0] / 800))
+    try:
+        return (ImageFont.truetype(str(fonts / "DejaVuSansMono.ttf"), small),
+                ImageFont.truetype(str(fonts / "DejaVuSans-Bold.ttf"), small * 3))
+    except OSError:
+        return ImageFont.load_default(small), ImageFont.load_default(small * 3)
+
+
+def frame_indices(n: int, stride: int, hold: int) -> Iterator[int]:
+    """Frames ``0, stride, ...``, the last one always, then the last again ``hold`` times."""
+    indices = list(range(0, n, stride))
+    if indices[-1] != n - 1:
+        indices.append(n - 1)
+    yield from indices
+    yield from [n - 1] * hold
+
+
+def default_out(path: Path, episode: int) -> Path:
+    """``out/render/<bag>-episode<K>.mp4`` (``.gif`` without ffmpeg)."""
+    suffix = ".mp4" if ffmpeg_available() else ".gif"
+    return Path("out") / "render" / f"{Path(path).resolve().name}-episode{episode}{suffix}"
+
+
+def render_episode(path: Path, out: Path | None = None, *, episode: int | None = None,
+                   fps: float = 10.0,
+                   stride: int = 1, size: tuple[int, int] = (800, 480), progress: bool = True,
+                   on_frame: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Render one episode of the bag at ``path`` to ``out`` (.mp4 or .gif; default
+    :func:`default_out`).
+
+    Args:
+        episode: The episode (default: the first finished one).
+        fps: Video frames per second; 10 with ``stride`` 1 is real time (the bridge's 10 Hz).
+        stride: Draw every ``stride``-th frame.
+        size: Width and height [px]; MP4 needs multiples of 16 (others are padded).
+
+    Returns:
+        A summary: the episode, its outcome, the frames written, the seconds spent reading
+        and drawing, and frames/s of drawing alone and overall.
+
+    Raises:
+        BagError: If the bag has no such episode (see :func:`load_episode`).
+        ValueError: If ``out`` is not .mp4 or .gif, or MP4 is asked without ffmpeg.
+    """
+    from tqdm import tqdm
+
+    if out is not None:
+        _check_out(out)
+    if stride < 1 or fps <= 0:
+        raise ValueError(f"stride {stride} and fps {fps}: expected stride >= 1 and fps > 0")
+    start = time.perf_counter()
+    ep = load_episode(path, episode)
+    if out is None:
+        out = default_out(path, ep.episode)
+    suffix = _check_out(out)
+    read_s = time.perf_counter() - start
+    renderer = Renderer(ep, size)
+    hold = round(HOLD_LAST_S * fps)
+    indices = list(frame_indices(len(ep.stamps), stride, hold))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    draw_s = 0.0
+    cache: dict[int, np.ndarray] = {}
+
+    def frames() -> Iterator[np.ndarray]:
+        nonlocal draw_s
+        for index in tqdm(indices, desc=f"render episode {ep.episode}", unit="frame",
+                          disable=not progress):
+            if index not in cache:
+                t0 = time.perf_counter()
+                image = renderer.frame(index)
+                draw_s += time.perf_counter() - t0
+                cache.clear()
+                cache[index] = image
+            if on_frame is not None:
+                on_frame(index)
+            yield cache[index]
+
+    encode_start = time.perf_counter()
+    if suffix == ".mp4":
+        _write_mp4(out, frames(), fps)
+    else:
+        _write_gif(out, frames(), fps)
+    total_s = time.perf_counter() - encode_start
+    drawn = len(set(indices))
+    return {"bag": str(path), "episode": ep.episode,
+            "outcome": (ep.outcome or {}).get("outcome"), "frames": len(indices),
+            "frames_drawn": drawn, "episode_steps": len(ep.stamps) - 1, "out": str(out),
+            "read_s": round(read_s, 3), "draw_s": round(draw_s, 3),
+            "draw_frames_per_s": round(drawn / draw_s, 1) if draw_s else None,
+            "frames_per_s": round(len(indices) / total_s, 1) if total_s else None,
+            "bytes": out.stat().st_size}
+
+
+def _check_out(out: Path) -> str:
+    suffix = out.suffix.lower()
+    if suffix not in (".mp4", ".gif"):
+        raise ValueError(f"--out {out}: expected a .mp4 or .gif file")
+    if suffix == ".mp4" and not ffmpeg_available():
+        raise ValueError("MP4 needs the imageio-ffmpeg package (pip install imageio-ffmpeg); "
+                         "write a .gif instead")
+    return suffix
+
+
+def _write_mp4(out: Path, frames: Iterator[np.ndarray], fps: float) -> None:
+    import imageio.v2 as imageio
+
+    writer = imageio.get_writer(out, format="FFMPEG", mode="I", fps=fps, codec="libx264",
+                                quality=7, pixelformat="yuv420p", macro_block_size=16)
+    try:
+        for image in frames:
+            writer.append_data(image)
+    finally:
+        writer.close()
+
+
+def _write_gif(out: Path, frames: Iterator[np.ndarray], fps: float) -> None:
+    from PIL import Image
+
+    images = (Image.fromarray(image).quantize(colors=128, method=Image.Quantize.MEDIANCUT)
+              for image in frames)
+    first = next(images)
+    first.save(out, save_all=True, append_images=images, duration=round(1000 / fps), loop=0,
+               optimize=False)
