@@ -30,3 +30,17 @@ normalisation:
   bend_radius: 73.5      # 60 m max radius + 3 lanes * 4.5 m
   curve_angle_deg: 135.0
   lidar_range: 50.0
+# Message size caps (outside the layout hash: they bound what is received, not what a policy
+# sees). A received message above a cap is refused before it is converted (arl_planner/ros/
+# ros_io.py), with a reason naming the topic, the field, its size and the cap. The parts whose
+# size the layout fixes are capped at exactly that size, in code: lidar ranges at lidar_beams,
+# side ranges at 2, checkpoint poses at 2 * checkpoints, command axes at 2, the observation
+# array at the observation's size. These are the sizes the layout leaves open:
+limits:
+  centerline_poses: 4096      # the simulator publishes centerline_length / spacing + 1 (26)
+  joy_buttons: 32             # the stack sends none
+  name_chars: 256             # frame ids, diagnostic names, hardware ids and keys, labels
+  text_chars: 16384           # diagnostic messages and values
+  diagnostic_statuses: 64     # statuses of one DiagnosticArray
+  diagnostic_values: 1024     # key/value pairs of one DiagnosticArray, all statuses together
+  array_dims: 8               # layout.dim of a Float32MultiArray

@@ -16,16 +16,34 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
+from arl_planner.contract.command import COMMAND_SIZE
 from arl_planner.contract.config import ConfigError, config_dir, load_yaml
 from arl_planner.contract.frame import Frame
 
 EGO_FIELDS = ("left_border", "right_border", "heading_error", "speed", "steering",
               "last_steering", "last_throttle", "yaw_rate", "lateral_offset")
 CHECKPOINT_FIELDS = ("ahead", "right", "bend_radius", "turn_direction", "curve_angle")
+SIDE_RANGES = 2
+"""The side detector's ranges: ``[right, left]``."""
 
 
 class ObservationError(ValueError):
     """A frame cannot be turned into an observation; the message says which input and why."""
+
+
+class MessageTooLarge(ObservationError):
+    """A received message exceeds a cap of :class:`MessageLimits`; it is refused unconverted.
+
+    Its text names the topic, the field, the size and the cap, but no content, so it stays one
+    short line whatever the message held; ``topic`` and ``field`` let a node throttle its log
+    per cause.
+    """
+
+    def __init__(self, topic: str, field: str, size: int, cap: int, unit: str = "") -> None:
+        self.topic, self.field, self.size, self.cap = topic, field, size, cap
+        what = f"{size} {unit}".rstrip()
+        super().__init__(f"{topic} {field}: {what}, more than its cap of {cap}; refused "
+                         "before conversion")
 
 
 @dataclass(frozen=True)
@@ -79,6 +97,57 @@ def default_layout() -> ObservationLayout:
     return result
 
 
+@dataclass(frozen=True)
+class MessageLimits:
+    """The most each variable-size field of a received message may hold (see ``limits`` in
+    ``msg_configs/observation.yaml``). Fields the layout fixes are capped at that size."""
+
+    lidar_ranges: int
+    side_ranges: int
+    checkpoint_poses: int
+    command_axes: int
+    observation_values: int
+    centerline_poses: int
+    joy_buttons: int
+    name_chars: int
+    text_chars: int
+    diagnostic_statuses: int
+    diagnostic_values: int
+    array_dims: int
+
+
+LIMIT_KEYS = ("centerline_poses", "joy_buttons", "name_chars", "text_chars",
+              "diagnostic_statuses", "diagnostic_values", "array_dims")
+"""The caps ``msg_configs/observation.yaml`` sets under ``limits`` (each an int >= 1, but
+joy_buttons >= 0)."""
+
+
+def parse_limits(data: object, layout: ObservationLayout, where: str) -> MessageLimits:
+    """The :class:`MessageLimits` of a ``limits`` mapping and the layout.
+
+    Raises:
+        ConfigError: Naming a missing, unknown or invalid cap.
+    """
+    if not isinstance(data, dict) or set(data) != set(LIMIT_KEYS):
+        keys = sorted(data) if isinstance(data, dict) else data
+        raise ConfigError(f"{where}: limits has {keys!r}, expected the keys {list(LIMIT_KEYS)}")
+    for key in LIMIT_KEYS:
+        value, low = data[key], 0 if key == "joy_buttons" else 1
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ConfigError(f"{where}: limits.{key} is {value!r}, expected an int >= {low}")
+    return MessageLimits(lidar_ranges=layout.lidar_beams, side_ranges=SIDE_RANGES,
+                         checkpoint_poses=2 * layout.checkpoints, command_axes=COMMAND_SIZE,
+                         observation_values=layout.size,
+                         **{key: int(data[key]) for key in LIMIT_KEYS})
+
+
+@lru_cache(maxsize=1)
+def message_limits() -> MessageLimits:
+    """The caps of received messages, from ``msg_configs/observation.yaml`` (cached)."""
+    path = config_dir() / "observation.yaml"
+    return parse_limits(load_yaml(path).get("limits"), default_layout(), str(path))
+
+
 def _check(name: str, values: npt.ArrayLike,
            shape: tuple[int | None, ...]) -> npt.NDArray[np.float64]:
     array = np.asarray(values, dtype=float)
@@ -106,7 +175,8 @@ def build_observation(frame: Frame,
     odom = frame.odom
     x, y, yaw, speed, yaw_rate = _check(
         "odometry", [odom.x, odom.y, odom.yaw, odom.speed, odom.yaw_rate], (5,)).tolist()
-    right_border, left_border = _check("side detector ranges", frame.side.ranges, (2,)).tolist()
+    right_border, left_border = _check("side detector ranges", frame.side.ranges,
+                                        (SIDE_RANGES,)).tolist()
     lidar = _check("lidar ranges", frame.lidar.ranges, (layout.lidar_beams,))
     centerline = _check("centerline", frame.centerline, (None, 3))
     if len(centerline) == 0:

@@ -19,6 +19,7 @@ from torch import nn
 from arl_planner.contract.config import is_kind as _is_kind
 from arl_planner.contract.observation import ObservationLayout, default_layout
 from arl_planner.rl.networks import Actor
+from arl_planner.rl.networks import check_size as check_network_size
 from arl_planner.rl.td3 import NETWORK_FILES, TD3, TD3Config
 from arl_planner.rl.tensor_files import read_arrays
 
@@ -31,6 +32,7 @@ CHECKPOINT_FORMAT_VERSION = 1
 POLICY_FILE = "policy.json"
 OPTIM_FILE = "optim.safetensors"
 _ADAM_TENSORS = ("exp_avg", "exp_avg_sq")
+_AGENT_FILES = (POLICY_FILE, *(f"{n}.safetensors" for n in NETWORK_FILES), OPTIM_FILE)
 _REQUIRED_METADATA = {
     "observation_layout_hash": str, "train_avg_reward": float, "steps_trained": int,
 }
@@ -163,9 +165,15 @@ def load_agent(
         CheckpointError: naming the missing file, bad key, tensor or hash.
     """
     path = Path(directory)
-    _require_files(path, [POLICY_FILE, *(f"{n}.safetensors" for n in NETWORK_FILES),
-                          OPTIM_FILE])
+    _require_files(path, _AGENT_FILES)
     info, optim_steps = _read_policy(path, expected_layout_hash)
+    return _build_agent(path, info, optim_steps, device), info
+
+
+def _build_agent(path: Path, info: PolicyInfo, optim_steps: dict[str, dict[str, int]],
+                 device: str | None) -> TD3:
+    """The agent of a checked policy.json (sizes within the networks' limits), its tensors
+    read and checked."""
     config = info.config
     if device is not None:
         config = replace(config, device=device)
@@ -203,7 +211,7 @@ def load_agent(
             if pname in steps
         }
         optimizer.load_state_dict(state_dict)
-    return agent, info
+    return agent
 
 
 
@@ -229,14 +237,19 @@ def load_actor_only(
     path = Path(directory)
     _require_files(path, [POLICY_FILE, "actor.safetensors"])
     info, _ = _read_policy(path, expected_layout_hash)
+    return _build_actor(path, info, device), info
+
+
+def _build_actor(path: Path, info: PolicyInfo, device: str) -> Actor:
     actor = Actor(info.state_dim, info.action_dim, info.max_action, info.config.hidden)
     expected = {k: v.shape for k, v in actor.state_dict().items()}
     actor.load_state_dict(_read_tensors(path / "actor.safetensors", expected))
-    return actor.to(device).eval().requires_grad_(False), info
+    return actor.to(device).eval().requires_grad_(False)
 
 
 def _check_dims(info: PolicyInfo, layout: ObservationLayout, path: Path) -> None:
-    # A right hash with other sizes would load, then fail on the first state.
+    # A right hash with other sizes would load, then fail on the first state; checked before
+    # any network is allocated.
     if (info.state_dim, info.action_dim) != (layout.size, ACTION_DIM):
         raise CheckpointError(
             f"checkpoint {path} maps {info.state_dim} observations to {info.action_dim} actions, "
@@ -246,16 +259,18 @@ def _check_dims(info: PolicyInfo, layout: ObservationLayout, path: Path) -> None
 def load_policy(directory: str | os.PathLike[str], *, layout: ObservationLayout | None = None,
                 device: str = "cpu") -> tuple[Actor, PolicyInfo]:
     """Load a policy to drive with: its actor, checked against the observation layout (the
-    default one unless given): the layout hash and the dimensions, always.
+    default one unless given): the layout hash and the dimensions, always, before any tensor
+    is allocated or read.
 
     Raises:
         CheckpointError: naming the missing file, bad key, tensor, hash or dimension.
     """
     layout = layout or default_layout()
-    actor, info = load_actor_only(directory, expected_layout_hash=layout.layout_hash,
-                                  device=device)
-    _check_dims(info, layout, Path(directory))
-    return actor, info
+    path = Path(directory)
+    _require_files(path, [POLICY_FILE, "actor.safetensors"])
+    info, _ = _read_policy(path, layout.layout_hash)
+    _check_dims(info, layout, path)
+    return _build_actor(path, info, device), info
 
 
 def load_trainable(directory: str | os.PathLike[str], *,
@@ -268,9 +283,11 @@ def load_trainable(directory: str | os.PathLike[str], *,
         CheckpointError: naming the missing file, bad key, tensor, hash or dimension.
     """
     layout = layout or default_layout()
-    agent, info = load_agent(directory, expected_layout_hash=layout.layout_hash, device=device)
-    _check_dims(info, layout, Path(directory))
-    return agent, info
+    path = Path(directory)
+    _require_files(path, _AGENT_FILES)
+    info, optim_steps = _read_policy(path, layout.layout_hash)
+    _check_dims(info, layout, path)
+    return _build_agent(path, info, optim_steps, device), info
 
 
 def read_policy_info(
@@ -328,6 +345,11 @@ def _read_policy(
         config = TD3Config.from_dict(raw["config"])
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{file}: invalid config: {exc}") from exc
+    try:  # the sizes, before any loader allocates a network of them
+        check_network_size(raw["state_dim"], raw["action_dim"], config.hidden)
+        check_network_size(raw["state_dim"] + raw["action_dim"], 1, config.hidden, heads=2)
+    except ValueError as exc:
+        raise CheckpointError(f"{file}: {exc}") from exc
     optim_steps = raw["optim_steps"]
     for name, steps in optim_steps.items():
         if name not in ("actor", "critic") or not isinstance(steps, dict) or not all(

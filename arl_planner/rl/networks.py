@@ -12,6 +12,44 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
+MAX_WIDTH = 8192
+"""The widest layer (input, hidden or output) a network may have."""
+MAX_HIDDEN_LAYERS = 8
+"""The most hidden layers a network may have."""
+MAX_PARAMETERS = 50_000_000
+"""The most float32 parameters one network (the actor, or the critic with all its heads) may
+hold: 200 MB, some fifty times the paper's 400-300 networks. An agent keeps four networks and
+Adam's two moments of two of them, about six times this."""
+
+
+def check_size(state_dim: int, action_dim: int, hidden: tuple[int, ...], *,
+               heads: int = 1) -> int:
+    """The parameter count of an MLP ``state_dim -> hidden... -> action_dim`` (``heads``
+    stacked copies), computed before anything is allocated.
+
+    Raises:
+        ValueError: Naming the sizes, the limit and the bytes it would take, for a size that is
+            not a positive int, more than ``MAX_HIDDEN_LAYERS`` hidden layers, a layer wider
+            than ``MAX_WIDTH`` or more than ``MAX_PARAMETERS`` parameters.
+    """
+    sizes = (state_dim, *hidden, action_dim)
+    if not all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in sizes) or \
+            not (isinstance(heads, int) and heads > 0):
+        raise ValueError(f"network sizes {state_dim} -> {list(hidden)} -> {action_dim} "
+                         f"(heads {heads!r}) must be positive ints")
+    if len(hidden) > MAX_HIDDEN_LAYERS:
+        raise ValueError(f"hidden {list(hidden)} has {len(hidden)} layers, more than the limit "
+                         f"of {MAX_HIDDEN_LAYERS}")
+    if max(sizes) > MAX_WIDTH:
+        raise ValueError(f"network sizes {state_dim} -> {list(hidden)} -> {action_dim}: a layer "
+                         f"of {max(sizes)} units is wider than the limit of {MAX_WIDTH}")
+    count = heads * sum((fan_in + 1) * fan_out for fan_in, fan_out in itertools.pairwise(sizes))
+    if count > MAX_PARAMETERS:
+        raise ValueError(f"network sizes {state_dim} -> {list(hidden)} -> {action_dim} (heads "
+                         f"{heads}) hold {count} parameters ({4 * count} bytes of float32), "
+                         f"more than the limit of {MAX_PARAMETERS} ({4 * MAX_PARAMETERS} bytes)")
+    return count
+
 
 def _uniform_init_(tensor: torch.Tensor, fan_in: int) -> None:
     # nn.Linear's default init, so the fused critic starts like two ordinary MLPs.
@@ -27,12 +65,16 @@ class Actor(nn.Module):
         action_dim: action size.
         max_action: action bound; outputs lie in [-max_action, max_action].
         hidden: hidden layer widths.
+
+    Raises:
+        ValueError: For sizes beyond the limits of :func:`check_size`, before any allocation.
     """
 
     def __init__(
         self, state_dim: int, action_dim: int, max_action: float,
         hidden: tuple[int, ...] = (400, 300),
     ) -> None:
+        check_size(state_dim, action_dim, tuple(hidden))  # before anything is allocated
         super().__init__()
         sizes = (state_dim, *hidden, action_dim)
         linears = [nn.Linear(i, o) for i, o in itertools.pairwise(sizes)]
@@ -98,12 +140,16 @@ class Critic(nn.Module):
         action_dim: action size.
         hidden: hidden layer widths of each head.
         n_heads: number of Q heads (2 for clipped double-Q).
+
+    Raises:
+        ValueError: For sizes beyond the limits of :func:`check_size`, before any allocation.
     """
 
     def __init__(
         self, state_dim: int, action_dim: int, hidden: tuple[int, ...] = (400, 300),
         n_heads: int = 2,
     ) -> None:
+        check_size(state_dim + action_dim, 1, tuple(hidden), heads=n_heads)  # before allocating
         super().__init__()
         sizes = (state_dim + action_dim, *hidden, 1)
         self.weights = nn.ParameterList()

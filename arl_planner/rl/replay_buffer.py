@@ -14,6 +14,15 @@ from arl_planner.rl.tensor_files import read_arrays, read_header
 
 _FORMAT = "arl_planner.ReplayBuffer/1"
 _ARRAYS = ("state", "action", "next_state", "reward", "not_done")
+MAX_BYTES = 2 * 2**30
+"""The most memory [bytes] a buffer may preallocate: 2 GiB, some 4.4 M transitions of the
+59-value observation (the paper's 1 M take 488 MB). A larger capacity is refused before any
+array is allocated."""
+
+
+def buffer_bytes(state_dim: int, action_dim: int, capacity: int) -> int:
+    """The bytes of float32 arrays a buffer of ``capacity`` transitions preallocates."""
+    return 4 * capacity * (2 * state_dim + action_dim + 2)
 
 
 class ReplayBuffer:
@@ -24,15 +33,30 @@ class ReplayBuffer:
         action_dim: action size.
         capacity: maximum number of transitions kept.
         seed: seed of the buffer's own sampling generator (used when `sample` gets no rng).
+        max_bytes: the most memory the arrays may take.
+
+    Raises:
+        ValueError: For a size that is not a positive int, or a capacity whose arrays would
+            take more than ``max_bytes`` (naming the capacity, the bytes and the limit), before
+            anything is allocated.
     """
 
     def __init__(
-        self, state_dim: int, action_dim: int, capacity: int, *, seed: int | None = None
+        self, state_dim: int, action_dim: int, capacity: int, *, seed: int | None = None,
+        max_bytes: int = MAX_BYTES,
     ) -> None:
         for name, value in (("state_dim", state_dim), ("action_dim", action_dim),
                             ("capacity", capacity)):
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
+        size = buffer_bytes(state_dim, action_dim, capacity)
+        if size > max_bytes:
+            most = max_bytes // buffer_bytes(state_dim, action_dim, 1)
+            raise ValueError(
+                f"replay buffer capacity {capacity} of {state_dim}-value states and "
+                f"{action_dim}-value actions would take {size} bytes ({size / 2**30:.2f} GiB), "
+                f"more than the limit of {max_bytes} bytes ({max_bytes / 2**30:.2f} GiB, "
+                f"capacity {most} at these sizes)")
         self.state_dim = state_dim
         self.action_dim = action_dim
         self.capacity = capacity
@@ -196,11 +220,16 @@ class ReplayBuffer:
         missing = [name for name in _ARRAYS if name not in shapes]
         if missing:
             raise ValueError(f"{file} is missing arrays {missing}")
+        flat = [name for name in ("state", "action") if len(shapes[name]) != 2]
+        if flat:
+            raise ValueError(f"{file}: arrays {flat} have shapes {[shapes[n] for n in flat]}, "
+                             "expected (rows, width)")
         state_dim, action_dim = shapes["state"][-1], shapes["action"][-1]
-        buffer = cls(state_dim, action_dim, capacity, seed=seed)
-        # Until the ring is full, rows fill from 0 and ptr == size.
+        # Until the ring is full, rows fill from 0 and ptr == size. Checked, and the capacity
+        # bounded (the constructor), before anything is allocated.
         if not (0 <= ptr < capacity and (size == capacity or ptr == size)):
             raise ValueError(f"{file}: ptr {ptr} / size {size} do not fit capacity {capacity}")
+        buffer = cls(state_dim, action_dim, capacity, seed=seed)
         widths = {"state": state_dim, "action": action_dim, "next_state": state_dim,
                   "reward": 1, "not_done": 1}
         arrays = read_arrays(file, {name: (size, width) for name, width in widths.items()})

@@ -122,10 +122,52 @@ def decode_path(raw: bytes) -> tuple[int, np.ndarray] | None:
     return stamp, np.column_stack([values[:, 0], values[:, 1], np.array(yaw, dtype=float)])
 
 
-def stamp_ns(raw: bytes) -> int | None:
-    """The header stamp of little-endian CDR bytes of a message that starts with a
-    std_msgs/Header; None for another encoding or too few bytes (rclpy then reads them)."""
+def header_time(raw: bytes) -> tuple[int, int] | None:
+    """``(sec, nanosec)`` of the header stamp of little-endian CDR bytes of a message that
+    starts with a std_msgs/Header, as written (not checked); None for another encoding or too
+    few bytes."""
     if len(raw) < _OFFSET + 8 or raw[:2] != ENCAPSULATION[:2]:
         return None
     sec, nanosec = struct.unpack_from("<iI", raw, _OFFSET)
-    return sec * 1_000_000_000 + nanosec
+    return sec, nanosec
+
+
+def stamp_ns(raw: bytes) -> int | None:
+    """The header stamp of little-endian CDR bytes of a message that starts with a
+    std_msgs/Header; None for another encoding, too few bytes (rclpy then reads them) or a
+    stamp before 0 or with nanosec outside [0, 1e9)."""
+    time = header_time(raw)
+    if time is None or time[0] < 0 or not 0 <= time[1] < 1_000_000_000:
+        return None
+    return time[0] * 1_000_000_000 + time[1]
+
+
+def pose_count(raw: bytes) -> int | None:
+    """The pose count a little-endian Path says it holds (not checked against its size; a
+    lie costs nothing here); None for another encoding or too few bytes."""
+    if len(raw) < _OFFSET + 12 or raw[:2] != ENCAPSULATION[:2]:
+        return None
+    (header_len,) = struct.unpack_from("<I", raw, _OFFSET + 8)
+    count_at = _OFFSET + _align(12 + header_len, 4)
+    if count_at + 4 > len(raw):
+        return None
+    (n,) = struct.unpack_from("<I", raw, count_at)
+    return int(n)
+
+
+def frame_id_bytes(raw: bytes) -> int | None:
+    """The length [bytes] of the header's frame id of little-endian CDR bytes of a message that
+    starts with a std_msgs/Header, NUL excluded; None for another encoding or too few bytes."""
+    if len(raw) < _OFFSET + 12 or raw[:2] != ENCAPSULATION[:2]:
+        return None
+    (header_len,) = struct.unpack_from("<I", raw, _OFFSET + 8)
+    return max(int(header_len) - 1, 0)
+
+
+def max_size(poses: int, frame_id_len: int) -> int:
+    """The most bytes (encapsulation included) a Path of at most ``poses`` poses takes when
+    every frame id (the Path's and each pose's) has at most ``frame_id_len`` bytes, in either
+    byte order: the bound a reader checks before it converts anything."""
+    header = 12 + frame_id_len + 1 + 3 + 4  # stamp, frame id + NUL, padding, pose count
+    pose = 3 + 12 + frame_id_len + 1 + 7 + _DOUBLES  # padding, header, padding, doubles
+    return _OFFSET + header + poses * pose

@@ -5,6 +5,11 @@ Joy that share one header stamp, and back. Poses keep their yaw bit-exactly: the
 nudged by a few ulps until :func:`quaternion_yaw` gives the yaw back. LaserScan and Joy fields
 are float32 by definition; the simulator produces scans and commands at that precision, so a
 frame survives the round trip exactly.
+
+Received messages are checked against the size caps of ``msg_configs/observation.yaml``
+(:func:`check_size`) before anything in them is converted: a larger one is refused with
+:class:`~arl_planner.contract.observation.MessageTooLarge`, naming the topic, the field, the
+size and the cap.
 """
 
 from __future__ import annotations
@@ -25,11 +30,16 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Joy, LaserScan
-from std_msgs.msg import Header
+from std_msgs.msg import Float32MultiArray, Header
 
 from arl_planner.contract import frame as plain
-from arl_planner.contract.observation import ObservationError
-from arl_planner.contract.topics import QosSpec
+from arl_planner.contract.observation import (
+    MessageLimits,
+    MessageTooLarge,
+    ObservationError,
+    message_limits,
+)
+from arl_planner.contract.topics import QosSpec, default_topics
 from arl_planner.ros import path_wire
 
 MAP_FRAME = "map"
@@ -116,10 +126,14 @@ def from_time(stamp: Time) -> int:
         ValueError: For a stamp before 0 or with nanosec outside [0, 1e9) (the stack's stamps
             are sim time from 0 on), naming it.
     """
-    if stamp.sec < 0 or not 0 <= stamp.nanosec < 1_000_000_000:
-        raise ValueError(f"stamp sec={stamp.sec} nanosec={stamp.nanosec} is invalid, expected "
+    return _stamp_ns(stamp.sec, stamp.nanosec)
+
+
+def _stamp_ns(sec: int, nanosec: int) -> int:
+    if sec < 0 or not 0 <= nanosec < 1_000_000_000:
+        raise ValueError(f"stamp sec={sec} nanosec={nanosec} is invalid, expected "
                          f"sec >= 0 and nanosec in [0, 1e9)")
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+    return sec * 1_000_000_000 + nanosec
 
 
 def header(stamp_ns: int, frame_id: str = MAP_FRAME) -> Header:
@@ -197,17 +211,122 @@ class FrameMessages:
     cmd_applied: Joy
 
 
-def stamp_of(msg: Any) -> int:
+def stamp_of(msg: Any, key: str = "centerline") -> int:
     """The header stamp [ns] of a message, or of a serialised Path (bytes, see
-    :data:`WIRE_KEYS`).
+    :data:`WIRE_KEYS`; ``key`` names its topic, for the size cap of bytes that only rclpy
+    reads).
 
     Raises:
-        ObservationError: If bytes are not a readable Path.
+        ValueError: For a stamp before 0 or with nanosec outside [0, 1e9).
+        ObservationError: If bytes are not a readable Path, or are too large to read
+            (:class:`~arl_planner.contract.observation.MessageTooLarge`).
     """
+    if isinstance(msg, Refused):
+        raise ObservationError(f"a refused message has no stamp: {msg.reason}")
     if isinstance(msg, bytes):
-        stamp = path_wire.stamp_ns(msg)
-        return stamp if stamp is not None else from_time(_read_path(msg).header.stamp)
+        time = path_wire.header_time(msg)
+        if time is not None:
+            return _stamp_ns(*time)
+        check_size(key, msg)  # before rclpy builds a message object of every pose
+        return from_time(_read_path(msg).header.stamp)
     return from_time(msg.header.stamp)
+
+
+# --- size caps -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Refused:
+    """A received frame part refused by :func:`admit`, kept in the message's place: its frame
+    still completes, and :func:`frame_from_messages` refuses it with this reason (the planner
+    answers with the safe command), while the message itself is not held."""
+
+    reason: str
+
+
+def _topic(key: str) -> str:
+    topics = default_topics().topics
+    return topics[key].name if key in topics else (key or "a message")
+
+
+def _cap(key: str, field: str, size: int, cap: int, unit: str = "") -> None:
+    if size > cap:
+        raise MessageTooLarge(_topic(key), field, size, cap, unit)
+
+
+def _names(key: str, limits: MessageLimits, fields: dict[str, str]) -> None:
+    for field, text in fields.items():
+        _cap(key, field, len(text), limits.name_chars, "characters")
+
+
+def _check_path_bytes(key: str, raw: bytes, limits: MessageLimits, cap: int) -> None:
+    count = path_wire.pose_count(raw)
+    if count is not None:
+        _cap(key, "poses", count, cap)
+    frame_id = path_wire.frame_id_bytes(raw)
+    if frame_id is not None:
+        _cap(key, "header.frame_id", frame_id, limits.name_chars, "bytes")
+    _cap(key, "serialised size", len(raw), path_wire.max_size(cap, limits.name_chars), "bytes")
+
+
+def _check_diagnostics(key: str, msg: DiagnosticArray, limits: MessageLimits) -> None:
+    _cap(key, "status", len(msg.status), limits.diagnostic_statuses, "statuses")
+    _cap(key, "values", sum(len(status.values) for status in msg.status),
+         limits.diagnostic_values, "key/value pairs")
+    for i, status in enumerate(msg.status):
+        _names(key, limits, {f"status[{i}].name": status.name,
+                             f"status[{i}].hardware_id": status.hardware_id})
+        _cap(key, f"status[{i}].message", len(status.message), limits.text_chars, "characters")
+        for kv in status.values:
+            _cap(key, f"status[{i}] key", len(kv.key), limits.name_chars, "characters")
+            _cap(key, f"status[{i}] value of {kv.key!r}", len(kv.value), limits.text_chars,
+                 "characters")
+
+
+def check_size(key: str, msg: Any) -> None:
+    """Refuse ``msg``, received on topic ``key`` of topics.yaml (or a topic name), if any of
+    its variable-size fields exceeds its cap (:func:`~arl_planner.contract.observation.
+    message_limits`). Only sizes are read: nothing is converted, so this costs microseconds
+    whatever the message holds. Types without a cap pass.
+
+    Raises:
+        MessageTooLarge: Naming the topic, the field, the size and the cap.
+    """
+    limits = message_limits()
+    poses = {"checkpoints": limits.checkpoint_poses}.get(key, limits.centerline_poses)
+    if isinstance(msg, bytes):  # a serialised Path (WIRE_KEYS)
+        _check_path_bytes(key, msg, limits, poses)
+        return
+    head = getattr(msg, "header", None)
+    if isinstance(head, Header):
+        _names(key, limits, {"header.frame_id": head.frame_id})
+    if isinstance(msg, LaserScan):
+        ranges = {"side": limits.side_ranges}.get(key, limits.lidar_ranges)
+        _cap(key, "ranges", len(msg.ranges), ranges)
+        _cap(key, "intensities", len(msg.intensities), ranges)
+    elif isinstance(msg, Path):
+        _cap(key, "poses", len(msg.poses), poses)
+    elif isinstance(msg, Joy):
+        _cap(key, "axes", len(msg.axes), limits.command_axes)
+        _cap(key, "buttons", len(msg.buttons), limits.joy_buttons)
+    elif isinstance(msg, Odometry):
+        _names(key, limits, {"child_frame_id": msg.child_frame_id})
+    elif isinstance(msg, DiagnosticArray):
+        _check_diagnostics(key, msg, limits)
+    elif isinstance(msg, Float32MultiArray):
+        _cap(key, "data", len(msg.data), limits.observation_values)
+        _cap(key, "layout.dim", len(msg.layout.dim), limits.array_dims, "dimensions")
+        _names(key, limits, {f"layout.dim[{i}].label": dim.label
+                             for i, dim in enumerate(msg.layout.dim)})
+
+
+def admit(key: str, msg: Any) -> Any:
+    """``msg`` if it is within the caps of topic ``key`` (:func:`check_size`), else a
+    :class:`Refused` holding the reason: what a node stores instead of an oversized message."""
+    try:
+        check_size(key, msg)
+    except MessageTooLarge as exc:
+        return Refused(str(exc))
+    return msg
 
 
 def _read_path(raw: bytes) -> Path:
@@ -290,10 +409,18 @@ def frame_from_messages(msgs: FrameMessages) -> plain.Frame:
     """Rebuild the :class:`~arl_planner.contract.frame.Frame` from its six messages.
 
     Raises:
-        ObservationError: If the messages do not share one stamp, or a Path cannot be read.
+        ObservationError: If a message is over its size cap
+            (:class:`~arl_planner.contract.observation.MessageTooLarge`, checked first, before
+            anything is converted) or was refused on arrival (a :class:`Refused` part), the
+            messages do not share one stamp, or a Path cannot be read.
     """
-    stamps = {name: stamp_of(getattr(msgs, name))
-              for name in ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")}
+    names = ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_applied")
+    for name in names:
+        part = getattr(msgs, name)
+        if isinstance(part, Refused):
+            raise ObservationError(part.reason)
+        check_size(name, part)
+    stamps = {name: stamp_of(getattr(msgs, name), name) for name in names}
     if len(set(stamps.values())) != 1:
         raise ObservationError(f"frame messages carry different stamps {stamps}, expected one")
     x, y, yaw = _pose_xyyaw(msgs.odom.pose.pose)
@@ -322,8 +449,16 @@ def diagnostic_array(name: str, values: Mapping[str, Any], stamp_ns: int, *,
     return DiagnosticArray(header=header(stamp_ns), status=[status])
 
 
-def diagnostic_values(msg: DiagnosticArray) -> dict[str, str]:
-    """The key/value pairs of every status of ``msg``, plus ``name``/``message`` of the first."""
+def diagnostic_values(msg: DiagnosticArray, key: str = "") -> dict[str, str]:
+    """The key/value pairs of every status of ``msg``, plus ``name``/``message`` of the first.
+
+    Args:
+        key: The topic's key in topics.yaml (or its name), for the reason of a refusal.
+
+    Raises:
+        MessageTooLarge: (a ValueError) If ``msg`` is over a cap (:func:`check_size`).
+    """
+    check_size(key, msg)
     out: dict[str, str] = {}
     for status in msg.status:
         out.update({kv.key: kv.value for kv in status.values})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import signal
@@ -20,7 +21,7 @@ from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from arl_planner.contract.observation import build_observation
-from arl_planner.contract.topics import FRAME_TOPICS
+from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.ros import ros_io
 from arl_sim_bridge.env import ArlDrivingEnv
 
@@ -215,13 +216,42 @@ def test_after_kill_9_of_arl_stack_its_children_stop_and_the_bag_is_finalised(
     assert (tmp_path / "run" / "metadata.yaml").is_file()  # SIGTERM: the recorder finalised
 
 
-def _frame_messages(stamp_ns: int) -> ros_io.FrameMessages:
+MAX_LOG_LINES_PER_S = 20
+"""A node fed a burst of garbage logs at most this many lines a second (its warnings are
+throttled per cause), however many bad messages arrive."""
+
+
+def _log_rate(children, name: str, since_lines: int, since: float) -> float:
+    """Lines per second node ``name`` has logged since it had logged ``since_lines``, at
+    monotonic time ``since``, over at least two seconds (a decision of a dozen lines once is
+    no flood; a line per message is)."""
+    lines = len(children.log(name).splitlines()) - since_lines
+    return lines / max(time.monotonic() - since, 2.0)
+
+
+def _many_poses(n: int, stamp_ns: int) -> bytes:
+    """A serialised Path of ``n`` poses, built by repeating one pose's bytes (cheap for 1 M)."""
+    from arl_planner.ros import path_wire
+
+    still = np.array([[0.0, 0.0, 0.0, 1.0]] * 3)
+    two = path_wire.encode_path(still[:2], stamp_ns, ros_io.MAP_FRAME)
+    stride = len(path_wire.encode_path(still, stamp_ns, ros_io.MAP_FRAME)) - len(two)
+    raw = bytearray(two[:-stride] + two[-stride:] * (n - 1))
+    raw[20:24] = n.to_bytes(4, "little")  # the pose count, after the header with "map"
+    return bytes(raw)
+
+
+@functools.cache
+def _first_frame():
     env = ArlDrivingEnv("straight")
     env.reset(seed=0)
-    frame = env.last_frame()
+    return env.last_frame()
+
+
+def _frame_messages(stamp_ns: int) -> ros_io.FrameMessages:
     from dataclasses import replace
 
-    return ros_io.frame_messages(replace(frame, stamp_ns=stamp_ns))
+    return ros_io.frame_messages(replace(_first_frame(), stamp_ns=stamp_ns))
 
 
 def test_garbage_inputs_give_safe_commands_and_the_planner_survives(probe, children,
@@ -301,6 +331,196 @@ def test_garbage_inputs_give_safe_commands_and_the_planner_survives(probe, child
                    and "sec=-5" in children.log("planner"), "the planner to say why", 10)
     assert np.all(np.abs(send(5_000_000_000)) <= 1.0)
     assert planner.poll() is None, children.log("planner")
+
+    # An oversized frame part, a 100 000-axis Joy (the 1 000 000-pose Path is in the burst
+    # test below), and a /clock stamped before 0 (rclpy's own sim-time callback raises on it;
+    # the node's spin catches it). The part is refused by its size, before conversion, and its
+    # frame gets the safe command; the node goes on, and its log stays short.
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    lines, since = len(children.log("planner").splitlines()), time.monotonic()
+    probe.publisher("clock", Clock).publish(Clock(clock=Time(sec=-5)))
+
+    def huge_joy(m):
+        m.cmd_applied.axes = [0.0] * 100_000
+
+    np.testing.assert_array_equal(send(5_500_000_000, huge_joy), safe)
+    assert "/arl/ego/cmd_applied axes: 100000, more than its cap of 2" in children.log(
+        "planner")
+    assert np.all(np.abs(send(7_000_000_000)) <= 1.0)
+    assert planner.poll() is None, children.log("planner")
+    log = children.log("planner")
+    assert max(map(len, log.splitlines())) < 2000  # sizes named, contents not printed
+    assert _log_rate(children, "planner", lines, since) < MAX_LOG_LINES_PER_S, log[-3000:]
+
+
+def test_a_burst_of_garbage_keeps_the_nodes_alive_and_their_logs_short(probe, children,
+                                                                       checkpoint) -> None:
+    """A frame whose centerline has 1 000 000 poses (72 MB), refused by its size; then 30
+    rounds of: a /clock and a frame part stamped before 0, a NaN step reward, a frame with a
+    100 000-axis Joy, an outcome of 5000 values, one with 1e8 steps. The planner answers every
+    frame and both nodes stay alive; their logs should stay under MAX_LOG_LINES_PER_S lines a
+    second (known to flood today: an expected failure then)."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    pubs = {k: probe.publisher(k, ros_io.message_type(default_topics().topics[k].type))
+            for k in FRAME_TOPICS}
+    cmds = probe.collect("cmd", Joy)
+    decisions = probe.collect("adapter_decisions", DiagnosticArray)
+    clock, steps = probe.publisher("clock", Clock), probe.publisher("episode_step",
+                                                                    DiagnosticArray)
+    outcome = probe.publisher("episode_outcome", DiagnosticArray)
+    # A long watchdog: 72 MB take DDS a moment, and a watchdog that fired first would drop
+    # the frame's other parts.
+    planner = children.start("planner", PLANNER, policy=checkpoint, watchdog_timeout=20.0)
+    adapter = children.start("adapter", ADAPTER, policy=checkpoint)
+    probe.wait_for(lambda: all(p.get_subscription_count() for p in pubs.values())
+                   and steps.get_subscription_count() and outcome.get_subscription_count()
+                   and probe.node.count_publishers("/arl/cmd"), "the nodes to match", 30)
+    def answered(stamp: int) -> bool:
+        return any(ros_io.from_time(c.header.stamp) == stamp for c in cmds)
+
+    for _ in range(20):  # until the planner's command publisher has matched this probe too
+        for key in FRAME_TOPICS:
+            pubs[key].publish(getattr(_frame_messages(1_000_000_000), key))
+        deadline = time.monotonic() + 0.5
+        while not answered(1_000_000_000) and time.monotonic() < deadline:
+            probe.executor.spin_once(timeout_sec=0.05)
+        if answered(1_000_000_000):
+            break
+    assert answered(1_000_000_000), children.log("planner")
+    huge = _frame_messages(2_500_000_000)
+    huge.centerline = _many_poses(1_000_000, 2_500_000_000)
+    for key in FRAME_TOPICS:
+        pubs[key].publish(getattr(huge, key))
+    probe.wait_for(lambda: answered(2_500_000_000), "the answer to the 1M-pose frame", 30)
+    assert [list(c.axes) for c in cmds if ros_io.from_time(c.header.stamp) == 2_500_000_000] \
+        == [[0.0, -1.0]]
+    assert "/arl/route/centerline poses: 1000000, more than its cap of" in children.log(
+        "planner")
+    lines = {n: len(children.log(n).splitlines()) for n in ("planner", "adapter")}
+    since = time.monotonic()
+    for i in range(30):
+        clock.publish(Clock(clock=Time(sec=-5)))
+        steps.publish(ros_io.diagnostic_array("episode_step", {
+            "previous_stamp_ns": "1", "reward": "nan", "terminated": "False"}, 2_000_000_000))
+        bad = _frame_messages(3_000_000_000 + i)
+        bad.cmd_applied.axes = [0.0] * 100_000
+        for key in FRAME_TOPICS:
+            pubs[key].publish(getattr(bad, key))
+        odd = _frame_messages(4_000_000_000 + i).odom
+        odd.header.stamp.sec = -5
+        pubs["odom"].publish(odd)
+        outcome.publish(ros_io.diagnostic_array("episode_outcome",
+                                                {str(k): k for k in range(5000)}, 1 + i))
+        outcome.publish(ros_io.diagnostic_array("episode_outcome", {
+            "episode": i, "outcome": "crash_vehicle", "reward": -1.0, "steps": 100_000_000},
+            100 + i))
+    outcome.publish(ros_io.diagnostic_array("episode_outcome", {
+        "episode": "last", "outcome": "success", "reward": 5.0, "steps": 10}, 5_000_000_000))
+    probe.wait_for(lambda: all(answered(3_000_000_000 + i) for i in range(30)),
+                   "a command for every frame of the burst", 30)
+    probe.wait_for(lambda: any(ros_io.diagnostic_values(d).get("episode") == "last"
+                               for d in decisions), "the adapter's last decision", 30)
+    assert planner.poll() is None, children.log("planner")
+    assert adapter.poll() is None, children.log("adapter")
+    rates = {n: _log_rate(children, n, lines[n], since) for n in lines}
+    if max(rates.values()) >= MAX_LOG_LINES_PER_S:
+        pytest.xfail(f"issue 12: logs flood under a burst of garbage: {rates} lines/s (the "
+                     "planner's safe-command log repeats a reason whenever another came "
+                     "between; the adapter logs every decision and dropped request)")
+
+
+def _lockstep_peer(probe) -> tuple[list, object]:
+    """The probe as the bridge's planner: every frame topic and the step reports subscribed,
+    ``/arl/cmd`` published; the odometry it receives, and the command publisher."""
+    frames = probe.collect("odom", Odometry)
+    for key in ("lidar", "side", "centerline", "checkpoints", "cmd_applied", "episode_step"):
+        probe.collect(key, ros_io.message_type(default_topics().topics[key].type))
+    return frames, probe.publisher("cmd", Joy)
+
+
+def _command(frames: list, axes: list[float], sec: int | None = None) -> Joy:
+    """A command stamped with the bridge's current frame (which it then applies), or ``sec``."""
+    msg = Joy(axes=axes)
+    msg.header.stamp = frames[-1].header.stamp
+    if sec is not None:
+        msg.header.stamp.sec = sec
+    return msg
+
+
+def test_bridge_survives_garbage_commands(probe, children) -> None:
+    """Over DDS, in lockstep: commands of 100 000 axes, of NaNs, with a 20 000-character frame
+    id, answering the current frame: each is applied as the safe stop, the bridge goes on and
+    logs fewer than MAX_LOG_LINES_PER_S lines a second."""
+    frames, cmd = _lockstep_peer(probe)
+    bridge = children.start("bridge", BRIDGE, scenario="straight", cmd_timeout=5.0)
+    probe.wait_for(lambda: frames and cmd.get_subscription_count() > 0,
+                   "the bridge's first lockstep frame", 60)
+    lines, since = len(children.log("bridge").splitlines()), time.monotonic()
+    for axes, frame_id in (([0.0] * 100_000, ""), ([float("nan"), 0.0], ""),
+                           ([float("inf")] * 2, "x" * 20_000), ([0.0, 0.5], "")):
+        seen = len(frames)
+        msg = _command(frames, axes)
+        msg.header.frame_id = frame_id
+        cmd.publish(msg)
+        probe.wait_for(lambda seen=seen: len(frames) > seen, f"a step on {len(axes)} axes", 10)
+    assert bridge.poll() is None, children.log("bridge")
+    assert _log_rate(children, "bridge", lines, since) < MAX_LOG_LINES_PER_S
+    assert max(map(len, children.log("bridge").splitlines())) < 2000
+    assert "(100000 values) has 100000 values, expected 2" in children.log("bridge")
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "issue 12: the bridge exits on a command stamped before 0: SimBridge._on_cmd calls "
+    "ros_io.from_time, which raises ValueError; the bridge's own spin (_spin_until_done) does "
+    "not catch callback exceptions, and run_node reports it as 'sim_bridge: cannot start' and "
+    "exits with 2. Remove this mark once the bridge's callbacks are guarded."))
+def test_bridge_survives_a_command_stamped_before_zero(probe, children) -> None:
+    frames, cmd = _lockstep_peer(probe)
+    bridge = children.start("bridge", BRIDGE, scenario="straight", cmd_timeout=5.0)
+    probe.wait_for(lambda: frames and cmd.get_subscription_count() > 0,
+                   "the bridge's first lockstep frame", 60)
+    for _ in range(5):
+        cmd.publish(_command(frames, [0.0, 1.0], sec=-5))
+    time.sleep(0.5)
+    seen = len(frames)
+    cmd.publish(_command(frames, [0.0, 0.5]))
+    probe.wait_for(lambda: len(frames) > seen or bridge.poll() is not None,
+                   "a step on a good command", 10)
+    assert bridge.poll() is None, children.log("bridge")
+
+
+def test_adapter_survives_garbage_outcomes(probe, children, checkpoint) -> None:
+    """Over DDS: outcomes stamped before 0, with a NaN reward, 1e8 steps, a 20 000-character
+    value, 5000 values: the adapter stays alive, decides on the next good outcome and logs
+    fewer than MAX_LOG_LINES_PER_S lines a second."""
+    decisions = probe.collect("adapter_decisions", DiagnosticArray)
+    outcome = probe.publisher("episode_outcome", DiagnosticArray)
+    adapter = children.start("adapter", ADAPTER, policy=checkpoint)
+    probe.wait_for(lambda: outcome.get_subscription_count() > 0, "the adapter", 60)
+    lines, since = len(children.log("adapter").splitlines()), time.monotonic()
+    bad = ({"episode": 0, "outcome": "success", "reward": 1.0, "steps": 3},
+           {"episode": 0, "outcome": "success", "reward": "nan", "steps": 3},
+           {"episode": 0, "outcome": "crash_vehicle", "reward": -1.0, "steps": 100_000_000},
+           {"episode": "x" * 20_000, "outcome": "success"},
+           {str(i): i for i in range(5000)})
+    for i, values in enumerate(bad):
+        msg = ros_io.diagnostic_array("episode_outcome", values, 1 + i)
+        if i % len(bad) == 0:
+            msg.header.stamp.sec = -5
+        outcome.publish(msg)
+    outcome.publish(ros_io.diagnostic_array("episode_outcome", {
+        "episode": 1, "outcome": "success", "reward": 5.0, "steps": 10}, 5_000_000_000))
+    probe.wait_for(lambda: any(ros_io.diagnostic_values(d).get("episode") == "1"
+                               for d in decisions), "the adapter's decision on a good outcome",
+                   20)
+    assert adapter.poll() is None, children.log("adapter")
+    assert _log_rate(children, "adapter", lines, since) < MAX_LOG_LINES_PER_S, \
+        children.log("adapter")[-3000:]
+    assert max(map(len, children.log("adapter").splitlines())) < 2000
 
 
 def test_planner_lifecycle_answers_frames_only_when_active(probe, children, checkpoint) -> None:
