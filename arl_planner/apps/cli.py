@@ -59,7 +59,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.batch_size is not None:
         overrides["td3"] = {"batch_size": args.batch_size}
     if args.from_bag:
-        from arl_planner.bag.bag_eval import train_from_bags
+        from arl_planner.apps.offline_training import train_from_bags
         from arl_planner.rl.policy import resolve_policy
 
         init = resolve_policy(str(args.resume) if args.resume else "default")

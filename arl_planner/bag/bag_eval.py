@@ -1,5 +1,5 @@
-"""Offline evaluation of recorded runs (``arl bag eval``) and learning from them
-(``arl train --from-bag``).
+"""Offline evaluation of recorded runs (``arl bag eval``), and the replay transitions a bag
+holds (what ``arl train --from-bag`` learns from: ``arl_planner.apps.offline_training``).
 
 A bag is cut into episodes by the ``episode`` field of the bridge's step and outcome reports,
 never by arrival order (topics arrive in any order). Metrics go through
@@ -417,35 +417,6 @@ def bag_transitions(path: Path) -> Iterator[Transition]:
             yield transition
 
 
-class _TransitionTable:
-    """Transitions in float32 blocks (what a replay buffer holds, without per-object cost)."""
-
-    BLOCK = 4096
-
-    def __init__(self, state_dim: int, action_dim: int) -> None:
-        self.dims = (state_dim, action_dim, state_dim, 1, 1)
-        self.blocks: list[list[np.ndarray]] = []
-        self.n = 0
-
-    def add(self, t: Transition) -> None:
-        row = self.n % self.BLOCK
-        if row == 0:
-            self.blocks.append([np.zeros((self.BLOCK, d), np.float32) for d in self.dims])
-        for array, value in zip(self.blocks[-1], (t.state, t.action, t.next_state, t.reward,
-                                                  float(t.done)), strict=True):
-            array[row] = value
-        self.n += 1
-
-    def into(self, buffer: Any) -> None:
-        """Add every transition to ``buffer`` in order, freeing the blocks as it goes."""
-        left = self.n
-        while self.blocks:
-            arrays = self.blocks.pop(0)
-            rows = min(self.BLOCK, left)
-            buffer.add_batch(*(a[:rows] for a in arrays))
-            left -= rows
-
-
 def format_bag_report(report: dict[str, Any]) -> str:
     """A short human-readable summary of :func:`evaluate_bag`'s report."""
     s = report["summary"]
@@ -554,49 +525,3 @@ def plot_bag(report: dict[str, Any], rec: Recording, out: Path, *,
         fig.savefig(paths[1], dpi=100)
         plt.close(fig)
     return paths
-
-
-def train_from_bags(bags: list[Path], init: Path, out: Path, *, updates: int,
-                    seed: int = 0) -> dict[str, Any]:
-    """Offline batch learning from logged drives: fill a replay buffer with every recorded
-    transition of ``bags`` (streamed: no bag's frames are held) and run ``updates`` TD3
-    updates, starting from checkpoint ``init``.
-
-    Returns:
-        A summary: transitions, the critic loss of the first and of the last update chunk, and
-        the checkpoint written to ``out``.
-
-    Raises:
-        BagError: If a bag cannot be read or holds no transitions.
-        ValueError: If ``updates`` < 1.
-    """
-    from arl_planner.rl.checkpoint import load_trainable
-    from arl_planner.rl.replay_buffer import ReplayBuffer
-
-    if updates < 1:
-        raise ValueError(f"updates={updates}, expected >= 1")
-    layout = default_layout()
-    table = _TransitionTable(layout.size, 2)
-    for bag in bags:
-        for t in bag_transitions(bag):
-            table.add(t)
-    if not table.n:
-        raise BagError(f"the bags {[str(b) for b in bags]} hold no complete transition")
-    agent, info = load_trainable(init, layout=layout)
-    buffer = ReplayBuffer(layout.size, 2, table.n, seed=seed)
-    transitions = table.n
-    table.into(buffer)
-    chunk = max(1, updates // 10)
-    losses, done = [], 0
-    while done < updates:
-        n = min(chunk, updates - done)
-        losses.append(agent.train(buffer, n)["critic_loss"])
-        done += n
-    agent.save(out, metadata={"observation_layout_hash": layout.layout_hash,
-                              "train_avg_reward": info.train_avg_reward,
-                              "steps_trained": info.steps_trained,
-                              "offline": {"from_bags": [str(b) for b in bags], "init": str(init),
-                                          "transitions": transitions, "updates": updates,
-                                          "seed": seed}})
-    return {"transitions": transitions, "updates": updates,
-            "critic_loss_first": losses[0], "critic_loss_last": losses[-1], "out": str(out)}

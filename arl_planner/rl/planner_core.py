@@ -20,8 +20,8 @@ from arl_planner.contract.observation import ObservationError, ObservationLayout
 from arl_planner.contract.outcomes import SAFE_COMMAND
 from arl_planner.contract.topics import FRAME_TOPICS
 from arl_planner.rl.checkpoint import CheckpointError, load_policy, load_trainable
-from arl_planner.rl.online_learner import OnlineLearner
 from arl_planner.rl.networks import Actor
+from arl_planner.rl.online_learner import OnlineLearner
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 
