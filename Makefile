@@ -43,6 +43,7 @@ colcon: venv
 	test -x install/arl_planner/lib/arl_planner/planner_node
 	test -x install/arl_planner/lib/arl_planner/adapter_node
 	test -x install/arl_planner/lib/arl_planner/recorder_node
+	test -x install/arl_planner/lib/arl_planner/foxglove_node
 	test -f install/arl_planner/share/arl_planner/msg_configs/observation.yaml
 	@echo "colcon: install/arl_planner/lib/arl_planner holds: $$(ls install/arl_planner/lib/arl_planner | tr '\n' ' ')"
 

@@ -43,6 +43,7 @@ setup(
             "planner_node = arl_planner.ros.planner_node:main",
             "adapter_node = arl_planner.ros.adapter_node:main",
             "recorder_node = arl_planner.bag.recorder_node:main",
+            "foxglove_node = arl_planner.ros.foxglove_node:main",
         ],
     },
 )

@@ -149,10 +149,15 @@ def _stack(args: argparse.Namespace) -> int:
     options = StackOptions(scenario=args.scenario, policy=args.policy, episodes=args.episodes,
                            seed=args.seed, mode=args.mode, domain_id=domain,
                            with_adapter=not args.no_adapter, record=not args.no_record,
-                           bag_dir=args.bag_dir, **({"run": args.run} if args.run else {}))
+                           bag_dir=args.bag_dir, **({"run": args.run} if args.run else {}),
+                           foxglove=args.foxglove, foxglove_host=args.foxglove_host)
     print(f"arl stack: {args.scenario}, {args.episodes} episode(s), {args.mode}, policy "
           f"{args.policy}, ROS_DOMAIN_ID={domain} (arl retrain --domain-id {domain}), "
           f"recording to {options.bag or 'nothing (--no-record)'}", file=sys.stderr, flush=True)
+    if args.foxglove is not None:
+        print(f"arl stack: live view for Foxglove on ws://{args.foxglove_host}:{args.foxglove} "
+              "(Open connection -> Foxglove WebSocket; layout msg_configs/foxglove/"
+              "arl_stack.json)", file=sys.stderr, flush=True)
     if args.log_dir:
         args.log_dir.mkdir(parents=True, exist_ok=True)
     summary = run_stack(options, log_dir=args.log_dir)
@@ -323,6 +328,12 @@ def build_parser() -> argparse.ArgumentParser:
     stack.add_argument("--no-record", action="store_true", help="do not record a bag")
     stack.add_argument("--bag-dir", type=Path, default=Path("bags"), help="where bags go")
     stack.add_argument("--run", help="bag name (default run-<UTC time>); never overwritten")
+    stack.add_argument("--foxglove", type=int, nargs="?", const=8765, metavar="PORT",
+                       help="serve a live view to Foxglove over its WebSocket protocol on "
+                            "localhost:PORT (default 8765)")
+    stack.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
+                       help="bind the live view to HOST instead of localhost (serves the "
+                            "stack, unauthenticated, to whoever reaches it)")
     stack.set_defaults(func=_stack)
 
     bag = sub.add_parser("bag", help="recorded runs: evaluate, replay or render a bag")

@@ -23,6 +23,10 @@ RECORDER = ("arl_recorder", "arl_planner.bag.recorder_node", "arl_recorder.yaml"
 NODES = (("sim_bridge", "arl_sim_bridge.bridge_node", "sim_bridge.yaml"),
          ("arl_planner", "arl_planner.ros.planner_node", "arl_planner.yaml"),
          ("arl_adapter", "arl_planner.ros.adapter_node", "arl_adapter.yaml"))
+FOXGLOVE = ("arl_foxglove", "arl_planner.ros.foxglove_node", "arl_foxglove.yaml")
+"""The live view (``arl stack --foxglove``): subscribes only while a client watches, so the
+bridge's subscriber counts leave it out."""
+LOCALHOST = ("127.0.0.1", "localhost", "::1")
 BRIDGE_EXIT_TIMEOUT = 20.0
 """After the last episode: how long [s] the bridge may take to see its last messages
 acknowledged (its own wait is at most 5 s for listeners and 10 s for acknowledgements)."""
@@ -61,6 +65,10 @@ class StackOptions:
     """Bag name: the run is recorded to ``bag_dir/run``."""
     params: dict[str, dict[str, str]] = field(default_factory=dict)
     """Extra ``-p name:=value`` per node name."""
+    foxglove: int | None = None
+    """Serve the live view to Foxglove on this WebSocket port (None: no live view)."""
+    foxglove_host: str = "127.0.0.1"
+    """Where the live view binds; any address but localhost is allowed explicitly by this."""
 
     @property
     def bag(self) -> Path | None:
@@ -82,9 +90,12 @@ def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
            "arl_planner": {"policy": options.policy,
                            "min_cmd_subscribers": str(1 + options.record)},
            "arl_adapter": {"policy": options.policy},
-           "arl_recorder": {"bag_dir": str(options.bag_dir), "run": check_run_name(options.run)}}
+           "arl_recorder": {"bag_dir": str(options.bag_dir), "run": check_run_name(options.run)},
+           "arl_foxglove": {"port": str(options.foxglove), "host": options.foxglove_host,
+                            "allow_remote": str(options.foxglove_host not in LOCALHOST).lower()}}
     commands = []
-    for name, module, params_file in ((RECORDER,) if options.record else ()) + NODES:
+    for name, module, params_file in (((RECORDER,) if options.record else ()) + NODES
+                                      + ((FOXGLOVE,) if options.foxglove is not None else ())):
         if name == "arl_adapter" and not options.with_adapter:
             continue
         argv = [sys.executable, "-m", module, "--ros-args", "--params-file",
