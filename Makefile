@@ -4,7 +4,7 @@ PYTHON  ?= python3
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed-$(shell cat requirements.txt requirements-dev.txt constraints.txt setup.py | sha1sum | cut -c1-12)
 
-.PHONY: venv demo test lint unit colcon bench clean
+.PHONY: venv demo test lint unit colcon bench clean node-deps
 
 $(STAMP): requirements.txt requirements-dev.txt constraints.txt setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,8 +29,19 @@ lint: venv
 	$(VENV)/bin/ruff check .
 	$(PY) -m mypy
 
-unit: venv
+unit: venv node-deps
 	$(PY) -m pytest -q
+
+# The official MCAP TypeScript reader (@mcap/core) for test/ros/test_mcap_typescript.py, exactly
+# as test/mcap_ts/package-lock.json pins it; without npm that test is skipped (it says why).
+MCAP_TS := test/mcap_ts
+$(MCAP_TS)/node_modules/.installed: $(MCAP_TS)/package.json $(MCAP_TS)/package-lock.json
+	@if command -v npm >/dev/null 2>&1; then \
+		(cd $(MCAP_TS) && npm ci --no-audit --no-fund --loglevel=error && touch node_modules/.installed) \
+		|| echo "npm ci failed in $(MCAP_TS): test/ros/test_mcap_typescript.py will be skipped"; \
+	else echo "npm not found: test/ros/test_mcap_typescript.py will be skipped"; fi
+
+node-deps: $(MCAP_TS)/node_modules/.installed
 
 test: lint unit colcon
 
