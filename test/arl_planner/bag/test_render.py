@@ -90,7 +90,7 @@ def test_cli_renders_an_mp4_with_every_frame(bag: tuple[Path, list], tmp_path: P
     assert summary["frames"] == records[0].steps + 1 + hold
     assert summary["outcome"] == records[0].outcome and summary["frames_per_s"] > 0
     reader = imageio.get_reader(out)
-    frames = list(reader)
+    frames = list(reader.iter_data())  # list(reader) would take its len(): inf for a video
     reader.close()
     assert len(frames) == summary["frames"] and frames[0].shape == (192, 320, 3)
 
