@@ -22,6 +22,15 @@ from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.ros import params, ros_io
 from arl_planner.ros.node_main import run_node
 from arl_planner.ros.params import Param
+from arl_planner.ros.transforms import (
+    TF,
+    TF_QOS,
+    TF_STATIC,
+    TF_TYPE,
+    static_transforms,
+    tf2_importable,
+    tf_from_odometry_message,
+)
 from arl_sim_bridge import markers
 from arl_sim_bridge.scenario import load_scenario
 from arl_sim_bridge.stepper import SAFE_COMMAND, Stepper, sanitize_command
@@ -74,6 +83,13 @@ class SimBridge(Node):
                                                 **ros_io.HOT_PATH_PUB)
                      for key, spec in self.topics.topics.items()
                      if key not in NOT_PUBLISHED}
+        # /tf (map -> base_link per frame) and /tf_static (the sensors) where tf2_msgs imports
+        # (a full ROS install); without it the recorder writes the same messages to the bag.
+        self.tf_pubs = {topic: self.create_publisher(ros_io.message_type(TF_TYPE), topic,
+                                                     ros_io.writer_profile(qos))
+                        for topic, qos in TF_QOS.items()} if tf2_importable() else {}
+        if self.tf_pubs:
+            self.tf_pubs[TF_STATIC].publish(static_transforms())
         cmd = self.topics.cmd
         self.create_subscription(Joy, cmd.name, self._on_cmd, ros_io.qos_profile(cmd.qos),
                                  **ros_io.HOT_PATH_SUB)
@@ -108,6 +124,8 @@ class SimBridge(Node):
         msgs = ros_io.frame_messages(frame)
         for key in FRAME_TOPICS:  # first, so that the planner starts on them at once
             self.pubs[key].publish(getattr(msgs, key))
+        if self.tf_pubs:
+            self.tf_pubs[TF].publish(tf_from_odometry_message(msgs.odom))
         self.pubs["clock"].publish(Clock(clock=ros_io.to_time(stamp)))
         self.pubs["pose"].publish(ros_io.pose_stamped(frame))
         world = self.sim.env.world

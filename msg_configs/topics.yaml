@@ -49,3 +49,13 @@ services:
   reset:                {name: /sim_bridge/reset, type: std_srvs/srv/Trigger}
   retrain:              {name: /arl_planner/retrain, type: std_srvs/srv/Trigger}
   planner_set_parameters: {name: /arl_planner/set_parameters, type: rcl_interfaces/srv/SetParameters}
+# The coordinate frames the messages name (REP 105), and the sensors' mounting on the car: the
+# base_link -> sensor transforms of /tf_static; the scans are stamped in their sensor's frame.
+# The simulator casts both sensors from the car's centre along its heading (arl_sim_bridge/
+# world.py), so a sensor's mounting is its height above base_link, nothing else.
+frames:
+  map: map                # the fixed frame: odometry, poses, paths, markers
+  base: base_link         # the car (the odometry's child frame); /tf is map -> base_link
+  sensors:                # by the key of the sensor's topic above
+    lidar:              {frame_id: lidar, height: 1.6}
+    side:               {frame_id: side_detector, height: 0.5}

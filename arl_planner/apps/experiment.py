@@ -16,7 +16,6 @@ import json
 import os
 import shlex
 import shutil
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -27,6 +26,7 @@ import numpy as np
 import torch
 
 from arl_planner.apps.model_variants import ModelConfig
+from arl_planner.bag.metadata import git_revision
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import default_layout
 from arl_planner.rl.checkpoint import load_trainable
@@ -40,16 +40,6 @@ VALIDATION_SEEDS = range(TRAIN_SEEDS, TRAIN_SEEDS + 100)
 RESUME_DIR = "resume"
 """The run directory's sub-directory that a stopped run continues from."""
 _RESUME_FILES = ("agent", "buffer.safetensors", "state.json")
-
-
-def git_revision() -> str:
-    """The source tree's git revision, or ``unknown``."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, timeout=5, cwd=Path(__file__).parent, check=False)
-    except OSError:
-        return "unknown"
-    return out.stdout.strip() or "unknown"
 
 
 def _keep_rows(path: Path, keep: Callable[[list[str]], bool]) -> None:

@@ -1,7 +1,9 @@
 """Bags written without DDS: the bridge's own stepping (:class:`arl_sim_bridge.stepper.Stepper`)
 driven by a policy, with every message the bridge and the planner publish per step serialised
-into a bag as the recorder would write it. Fast (no processes, no discovery), for the bag tests
-and ``bench/bag.py``'s large bags; the ROS tests record real runs."""
+into a bag as the recorder would write it: ``/tf_static`` first, a ``/tf`` after each odometry
+message, and the metadata records (:mod:`arl_planner.bag.metadata`; no planner runs here, so
+no policy versions). Fast (no processes, no discovery), for the bag tests and
+``bench/bag.py``'s large bags; the ROS tests record real runs."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import torch
 from rclpy.serialization import serialize_message
 
 from arl_planner.bag.bag import BagWriter
+from arl_planner.bag.metadata import RunMetadata
 from arl_planner.contract.frame import Frame
 from arl_planner.contract.observation import build_observation, default_layout
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
@@ -19,6 +22,14 @@ from arl_planner.rl.checkpoint import load_policy
 from arl_planner.rl.metrics import EpisodeRecord
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.ros import ros_io
+from arl_planner.ros.transforms import (
+    TF,
+    TF_QOS,
+    TF_STATIC,
+    TF_TYPE,
+    static_transforms,
+    tf_from_odometry,
+)
 from arl_sim_bridge import markers
 from arl_sim_bridge.stepper import Stepper
 
@@ -50,18 +61,26 @@ def _record(path: Path, episodes: int, scenario: str, seed: int, policy: str,
     topics = default_topics().topics
     sim = Stepper(scenario, seed=seed)
     bag = BagWriter(path)
+    meta = RunMetadata("offline")
+    meta.set_policy(policy)
     for key in RECORDED:
         bag.add_topic(topics[key].name, topics[key].type, [topics[key].qos])
+    for topic, qos in TF_QOS.items():
+        bag.add_topic(topic, TF_TYPE, [qos])
     clock = iter(range(1000, 2**62, 1000))
+    bag.write(TF_STATIC, next(clock), static_transforms())
 
-    def write(key: str, msg: object) -> None:
-        raw = msg if isinstance(msg, bytes) else serialize_message(msg)
+    def write(key: str, msg: object) -> bytes:
+        raw = msg if isinstance(msg, bytes) else bytes(serialize_message(msg))
         bag.write(topics[key].name, next(clock), raw)
+        return raw
 
     def write_frame(frame: Frame) -> np.ndarray:
         msgs = ros_io.frame_messages(frame)
         for key in FRAME_TOPICS:
-            write(key, getattr(msgs, key))
+            raw = write(key, getattr(msgs, key))
+            if key == "odom":  # as the recorder writes it, right after the odometry
+                bag.write(TF, next(clock), tf_from_odometry(raw))
         return build_observation(ros_io.frame_from_messages(msgs), layout)
 
     records: list[EpisodeRecord] = []
@@ -87,6 +106,7 @@ def _record(path: Path, episodes: int, scenario: str, seed: int, policy: str,
             o = report.outcome
             write("episode_outcome", ros_io.diagnostic_array("episode_outcome", o,
                                                              frame.stamp_ns))
+            meta.outcome(o)
             records.append(EpisodeRecord(o["outcome"], o["reward"], o["route_completion"],
                                          np.array(steering), np.array(speed),
                                          map_seed=o["map_seed"]))
@@ -95,5 +115,7 @@ def _record(path: Path, episodes: int, scenario: str, seed: int, policy: str,
                 frame = sim.reset()
                 write("road_markers", markers.road_markers(sim.env.world, frame.stamp_ns))
                 obs = write_frame(frame)
+    for name, values in meta.records().items():
+        bag.set_metadata(name, values)
     bag.close()
     return records

@@ -22,7 +22,7 @@ import zlib
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, partial
 from importlib.metadata import version
 from io import BytesIO
 from pathlib import Path
@@ -33,7 +33,7 @@ import yaml
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Message, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapFileWriter
@@ -180,6 +180,8 @@ class _McapStorage:
         self.times = (2**63 - 1, 0)
         """The first and last log time [ns] of those messages."""
         self.failure: str | None = None
+        self.metadata: dict[str, dict[str, str]] = {}
+        """MCAP metadata records written at close, before rosbag2's own (name -> map)."""
         self._good = (0, 0)
         self._guard(lambda: self._mcap.start(profile="ros2", library=_LIBRARY))
 
@@ -215,6 +217,8 @@ class _McapStorage:
         _ = version
         if self.failure is None:
             self.flush()
+            for name, values in self.metadata.items():
+                self._guard(partial(self._mcap.add_metadata, name, dict(values)))
             self._guard(lambda: self._mcap.add_metadata(
                 "rosbag2", {"serialized_metadata": metadata}))
             self._guard(self._mcap.finish)
@@ -301,6 +305,11 @@ class BagWriter:
         """Messages per topic in complete chunks on disk."""
         return Counter({topic: self._storage.written[conn.id]
                         for topic, conn in self._connections.items()})
+
+    def set_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """An MCAP metadata record (``name`` -> a map of strings), written when the bag
+        closes (again for the same name: the last values)."""
+        self._storage.metadata[name] = {str(k): str(v) for k, v in values.items()}
 
     def add_topic(self, topic: str, msgtype: str, qos: list[QosSpec]) -> None:
         """Declare a topic with its ``pkg/msg/Type`` and the QoS its publishers offer.
@@ -421,6 +430,8 @@ class BagScan:
         stopped: Where and why reading stopped early (None when each file was read to its end).
         damaged: The damaged parts that were skipped (a chunk whose CRC does not match, ...);
             reading went on after each.
+        metadata: The MCAP metadata records read (name -> map of strings; rosbag2's own
+            among them), complete once every message was read (they follow the messages).
     """
 
     path: Path
@@ -432,6 +443,7 @@ class BagScan:
     counts: Counter[str] = field(default_factory=Counter)
     stopped: str | None = None
     damaged: list[Damage] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
 def _mcap_files(path: Path) -> tuple[list[Path], dict[str, Any] | None]:
@@ -599,6 +611,13 @@ class _FileReader:
             return _Chunk(_records(record, 0, len(record)))
         elif opcode in (Opcode.HEADER, Opcode.FOOTER) and previous != Opcode.HEADER:
             raise _Damaged(f"a misplaced {Opcode(opcode).name.lower()} record")
+        elif opcode == Opcode.METADATA:
+            try:
+                meta = Metadata.read(ReadDataStream(BytesIO(record[9:])))
+            except (EndOfFile, UnicodeDecodeError, struct.error) as exc:
+                raise _Damaged(f"a metadata record does not parse: {type(exc).__name__}"
+                               ) from exc
+            self.scan.metadata[meta.name] = dict(meta.metadata)
         return None
 
     def _yield(self, chunk: _Chunk) -> Iterator[tuple[str, int, bytes]]:

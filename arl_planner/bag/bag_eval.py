@@ -24,12 +24,14 @@ from typing import Any
 import numpy as np
 
 from arl_planner.bag.bag import BagError, BagScan, decode, iter_messages, open_bag
+from arl_planner.bag.metadata import RunMetadata
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import ObservationError, build_observation, default_layout
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.rl.metrics import EpisodeBuilder, rolling_success, summarise
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 from arl_planner.ros import ros_io
+from arl_planner.ros.transforms import TF_QOS, TF_TYPE
 
 METRIC_TOPICS = ("episode_step", "episode_outcome")
 PLOT_TOPICS = ("odom", "road_markers")
@@ -136,6 +138,8 @@ def _read(rec: Recording, *, frames: bool) -> Iterator[Event]:
         elif key == "cmd":
             yield "cmd", ros_io.from_time(msg.header.stamp), np.array(msg.axes, np.float32)
     for topic, msgtype in rec.scan.types.items():
+        if topic in TF_QOS and msgtype == TF_TYPE:
+            continue  # not needed here, and read without tf2_msgs (ros.transforms)
         try:
             ros_io.message_type(msgtype)
         except ValueError:
@@ -225,12 +229,18 @@ def success_trend(outcomes: list[str], blocks: int = TREND_BLOCKS) -> list[dict[
             for a, b in itertools.pairwise(edges)]
 
 
-def version_runs(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def version_runs(episodes: list[dict[str, Any]],
+                 live_from: dict[int, int] | None = None) -> list[dict[str, Any]]:
+    """Runs of consecutive episodes with one policy version, with their success rate; with
+    ``live_from`` (version -> sim time [ns], the bag's ``arl.policy_versions`` metadata), also
+    when each version went live (``live_from_ns``, None when the metadata does not say)."""
     out: list[dict[str, Any]] = []
     for i, episode in enumerate(episodes):
         if not out or out[-1]["version"] != episode["policy_version"]:
             out.append({"version": episode["policy_version"], "first_episode": i,
                         "episodes": 0, "successes": 0})
+            if live_from is not None:
+                out[-1]["live_from_ns"] = live_from.get(episode["policy_version"])
         out[-1]["episodes"] += 1
         out[-1]["successes"] += episode["outcome"] == "success"
     for run in out:
@@ -272,7 +282,10 @@ def evaluate_bag(path: Path, *, policy: Path | None = None) -> tuple[dict[str, A
                      for e, r in zip(rec.episodes.finished, records, strict=True)],
         "read_s": round(read_s, 3)}
     report["trend"] = success_trend([r.outcome for r in records])
-    report["versions"] = version_runs(report["episodes"])
+    meta = RunMetadata.from_records(rec.scan.metadata)
+    report["recording"] = meta.as_dict() if meta is not None else None
+    report["versions"] = version_runs(report["episodes"],
+                                      meta.versions if meta is not None else {})
     if compare is not None:
         report["policy"] = compare.result()
     return report, rec
@@ -433,6 +446,22 @@ def format_bag_report(report: dict[str, Any]) -> str:
                      f"{report['damaged_episodes']}")
     if report["stopped"]:
         lines.append(f"  recovered up to the damage: {report['stopped']}")
+    meta = report.get("recording")
+    if meta:
+        sha = meta["policy_sha256"][:12] or "unknown"
+        seeds = list(meta["map_seeds"].values())
+        maps = (f"{seeds}" if len(seeds) <= 6 else
+                f"{str(seeds[:5])[:-1]}, ... ({len(seeds)} in all)]")
+        lines.append(f"  recorded ({meta['recorded_by']}, git {meta['git_revision']}): scenario "
+                     f"{meta['scenario'] or '?'} seed {meta['seed'] or '?'}, map seeds {maps}; "
+                     f"policy {meta['policy'] or '?'} (sha256 {sha}, "
+                     f"{meta['policy_path'] or 'not found here'})")
+        live = meta["policy_versions"]
+        if live:
+            shown = [*live[:4], None, *live[-4:]] if len(live) > 9 else live
+            lines.append("  policy versions went live at (sim time): " + ", ".join(
+                f"... ({len(live) - 8} more)" if v is None else
+                f"v{v['version']} {v['live_from_ns'] / 1e9:.1f} s" for v in shown))
     if report["incomplete_episodes"]:
         lines.append(f"  episodes without an outcome (cut short): "
                      f"{report['incomplete_episodes']}")

@@ -33,6 +33,7 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
     from arl_planner.contract.topics import QosSpec, default_topics
     from arl_planner.ros import ros_io
     from arl_planner.ros.node_main import own_context
+    from arl_planner.ros.transforms import TF_QOS
 
     if not rate > 0:
         raise BagError(f"rate={rate}, expected a positive number")
@@ -40,7 +41,7 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
     missing = sorted(set(topics or ()) - set(scan.listed)) if scan.finalised else []
     if missing:
         raise BagError(f"topics {missing} are not in bag {path}; it holds {sorted(scan.listed)}")
-    known = {spec.name: spec for spec in default_topics().topics.values()}
+    known = {spec.name: spec.qos for spec in default_topics().topics.values()} | TF_QOS
     context = own_context(domain_id)
     node = rclpy.create_node("arl_bag_play", context=context)
     publishers: dict[str, Any] = {}
@@ -54,7 +55,7 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                 echo(f"skipping {topic}: {exc}")
                 publishers[topic] = None
                 return None
-            spec = known[topic].qos if topic in known else QosSpec(  # rclpy's default
+            spec = known[topic] if topic in known else QosSpec(  # rclpy's default
                 "reliable", "volatile", "keep_last", 10)
             publishers[topic] = node.create_publisher(msg_class, topic,
                                                       ros_io.writer_profile(spec))

@@ -9,24 +9,45 @@ chunk (``arl bag eval`` reads it). A write that fails (a full disk, a file size 
 recording with an error that says so: the bag then ends at its last complete chunk, as a valid
 MCAP file, with a ``metadata.yaml`` listing what it holds (when even that fits), and the node
 exits with code 1.
+
+Transforms: where ``tf2_msgs`` can be imported (a full ROS install) the bridge publishes
+``/tf`` and ``/tf_static``, and they are recorded as they arrive. Where it cannot (the pip
+set-up), the recorder writes the same messages itself (:mod:`arl_planner.ros.transforms`):
+``/tf_static`` once at the start, and a ``/tf`` after each odometry message, from it, logged
+with it. Never both. When the bag closes, its MCAP metadata records say what was recorded
+(:mod:`arl_planner.bag.metadata`: the scenario, map seeds, policy, git revision and when each
+policy version went live), from the episode outcomes and the planner's status.
 """
 
 from __future__ import annotations
 
 import signal
 import time
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.executors import Executor
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from arl_planner.bag.bag import BagWriteError, BagWriter, check_run_name, default_run_name
+from arl_planner.bag.metadata import RunMetadata
 from arl_planner.contract.topics import QosSpec, default_topics
 from arl_planner.ros import ros_io
 from arl_planner.ros.node_main import run_node
+from arl_planner.ros.transforms import (
+    TF,
+    TF_QOS,
+    TF_STATIC,
+    TF_TYPE,
+    static_transforms,
+    tf2_importable,
+    tf_from_odometry,
+)
 
 NODE_NAME = "arl_recorder"
 DRAIN_QUIET = 0.3
@@ -69,13 +90,28 @@ class Recorder(Node):
             raise ValueError(f"parameter topics={topics!r}: expected a non-empty list of "
                              f"absolute topic names; bad entries {bad!r}")
         run = check_run_name(self.get_parameter("run").value or default_run_name())
+        self.run_metadata = RunMetadata("arl_recorder")
+        self.derive_tf = not tf2_importable()
+        """Write /tf and /tf_static here (no tf2_msgs), rather than record the bridge's."""
+        odom = known.odom.name
+        if self.derive_tf:  # never recorded from ROS as well: each transform once
+            topics = [t for t in topics if t not in TF_QOS]
+        else:
+            topics += [t for t in TF_QOS if t not in topics]
         self.bag = BagWriter(Path(self.get_parameter("bag_dir").value) / run)
-        self._pending = [t for t in topics if t not in self._known]
+        self._pending = [t for t in topics if t not in self._known and t not in TF_QOS]
         try:
+            if self.derive_tf and odom in topics:
+                for topic, qos in TF_QOS.items():
+                    self.bag.add_topic(topic, TF_TYPE, [qos])
+                self.bag.write(TF_STATIC, self.get_clock().now().nanoseconds,
+                               static_transforms())
             for topic in topics:
                 if topic in self._known:
                     spec = self._known[topic]
                     self._subscribe(topic, spec.type, spec.qos)
+                elif topic in TF_QOS:  # the bridge's, over ROS
+                    self._subscribe(topic, TF_TYPE, TF_QOS[topic])
         except ValueError:  # the bag holds nothing yet: close it, the error says why
             self.destroy_node()
             raise
@@ -89,17 +125,53 @@ class Recorder(Node):
         self.bag.add_topic(topic, msgtype, [qos])
         write = self.bag.write
         clock = self.get_clock()
+        also = self._also(topic)
 
         def on_message(raw: bytes) -> None:
             if self.write_failure is None:
                 try:
-                    write(topic, clock.now().nanoseconds, raw)
+                    now = clock.now().nanoseconds
+                    write(topic, now, raw)
+                    if also is not None:
+                        also(now, raw)
                 except BagWriteError as exc:
                     self._write_failed(exc)
 
         self.create_subscription(ros_io.message_type(msgtype), topic, on_message,
                                  ros_io.qos_profile(qos, min_depth=ros_io.BURST_DEPTH),
                                  raw=True)
+
+    def _also(self, topic: str) -> Callable[[int, bytes], None] | None:
+        """What else a message of ``topic`` gives, after it is written: the ``/tf`` of an
+        odometry message (without tf2_msgs), the metadata of an outcome or a planner status."""
+        assert self.bag is not None
+        write, known, logger = self.bag.write, default_topics(), self.get_logger()
+        if topic == known.odom.name and self.derive_tf:
+            def transform(now: int, raw: bytes) -> None:
+                try:
+                    tf = tf_from_odometry(raw)
+                except ValueError as exc:  # the odometry is recorded as it came
+                    logger.warning(f"no /tf for an odometry message: {exc}",
+                                   throttle_duration_sec=5.0)
+                    return
+                write(TF, now, tf)
+            return transform
+        if topic not in (known.episode_outcome.name, known.planner_status.name):
+            return None
+
+        def note(_now: int, raw: bytes) -> None:
+            try:  # the message is recorded whatever it holds; only the metadata may miss it
+                msg = deserialize_message(raw, DiagnosticArray)
+                values = ros_io.diagnostic_values(msg, topic)  # over its caps: ValueError
+            except Exception as exc:  # rclpy raises RMWError (a RuntimeError) and others
+                logger.warning(f"{topic}: a message left out of the metadata: {exc}",
+                               throttle_duration_sec=5.0)
+                return
+            if topic == known.episode_outcome.name:
+                self.run_metadata.outcome(values)
+            else:
+                self.run_metadata.planner_status(values, ros_io.from_time(msg.header.stamp))
+        return note
 
     def _flush(self) -> None:
         if self.bag is not None and self.write_failure is None:
@@ -132,6 +204,8 @@ class Recorder(Node):
         """Close the bag (summary, index, ``metadata.yaml``), then the node."""
         if self.bag is not None:
             bag, self.bag = self.bag, None
+            for name, values in self.run_metadata.records().items():
+                bag.set_metadata(name, values)
             try:
                 bag.close()
                 counts = dict(sorted(bag.counts.items()))

@@ -1,4 +1,5 @@
-"""Topic and service names, types and QoS of the stack, loaded from ``msg_configs/topics.yaml``.
+"""Topic and service names, types and QoS of the stack, and the coordinate frames its messages
+name (with the sensors' mounting), loaded from ``msg_configs/topics.yaml``.
 
 Pure data (no rclpy): the nodes turn a :class:`QosSpec` into an rclpy profile with
 :func:`arl_planner.ros.ros_io.qos_profile`.
@@ -33,6 +34,10 @@ FRAME_TOPICS = ("odom", "lidar", "side", "centerline", "checkpoints", "cmd_appli
 
 _NAME = "/[^ ]*"
 """An absolute ROS name: a leading slash, no spaces."""
+_FRAME = "[A-Za-z_][A-Za-z0-9_]*"
+"""A frame id: no leading slash (tf2 refuses one), no spaces."""
+SENSOR_TOPICS = ("lidar", "side")
+"""The topics whose messages are stamped in a sensor's own frame."""
 
 
 @dataclass(frozen=True)
@@ -85,11 +90,42 @@ class ServiceSpec(Config):
 
 
 @dataclass(frozen=True)
+class SensorFrame(Config):
+    """A sensor's frame and its mounting on the car: ``base_link`` -> ``frame_id`` is a
+    translation of ``height`` up, with no rotation (the simulator casts the sensor from the
+    car's centre along its heading)."""
+
+    key: str = field(doc="the key of the sensor's topic", choices=SENSOR_TOPICS)
+    frame_id: str = field(doc="the frame its scans are stamped in", pattern=_FRAME)
+    height: float = field(doc="height above base_link [m]", ge=0.0, le=10.0)
+
+
+@dataclass(frozen=True)
+class Frames(Config):
+    """The coordinate frames of the stack (REP 105): ``map`` -> ``base_link`` (the odometry,
+    ``/tf``) -> each sensor (``/tf_static``)."""
+
+    map: str = field(doc="the fixed frame", pattern=_FRAME)
+    base: str = field(doc="the car's frame, the odometry's child frame", pattern=_FRAME)
+    sensors: dict[str, SensorFrame] = field(doc="sensor frames by topic key", key_field="key")
+
+    def cross_check(self) -> None:
+        """Every sensor has a frame, and no two frames share a name."""
+        missing = sorted(set(SENSOR_TOPICS) - set(self.sensors))
+        if missing:
+            raise ConfigError(f"sensors {missing} have no frame")
+        names = [self.map, self.base, *(s.frame_id for s in self.sensors.values())]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"frame ids {names} are not all different")
+
+
+@dataclass(frozen=True)
 class Topics(Config):
-    """Every topic and service of the stack, by key (``topics.odom.name``...)."""
+    """Every topic and service of the stack, by key (``topics.odom.name``...), and its frames."""
 
     topics: dict[str, TopicSpec] = field(doc="topics by key", key_field="key")
     services: dict[str, ServiceSpec] = field(doc="services by key", key_field="key")
+    frames: Frames = field(doc="coordinate frames and the sensors' mounting")
 
     def __getattr__(self, key: str) -> TopicSpec:
         topics: dict[str, TopicSpec] = self.__dict__.get("topics", {})

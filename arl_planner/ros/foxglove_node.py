@@ -11,10 +11,12 @@ discovery. Latched (transient_local) topics are subscribed with their own durabi
 client that subscribes mid-episode still gets the road, the planner's status and the last
 outcomes.
 
-``/tf``: relayed where ``tf2_msgs`` can be imported (a full ROS install); in the pip set-up,
-where it cannot, the node derives ``/tf`` (``map`` -> ``base_link``, one transform per
-odometry message) from ``/arl/ego/odom`` itself (``tf_source``), so the 3D panel can follow
-the car either way.
+``/tf`` and ``/tf_static``: relayed where ``tf2_msgs`` can be imported (a full ROS install,
+where the bridge publishes them); in the pip set-up, where it cannot, the node derives ``/tf``
+(``map`` -> ``base_link``, one transform per odometry message) from ``/arl/ego/odom`` itself
+(``tf_source``) and serves ``/tf_static`` (``base_link`` -> the sensor frames) from the
+contract, with :mod:`arl_planner.ros.transforms` (what the recorder writes to bags), so the 3D
+panel can follow the car and place the scans either way.
 
 The planner's parameters are readable in Foxglove's Parameters panel (as
 ``/arl_planner.<name>``, read through the planner's own parameter services; setting is
@@ -28,7 +30,6 @@ from __future__ import annotations
 
 import ipaddress
 import queue
-import struct
 import threading
 from collections import Counter
 from collections.abc import Callable
@@ -53,15 +54,17 @@ from arl_planner.contract.topics import QosSpec, default_topics
 from arl_planner.ros import params, ros_io
 from arl_planner.ros.node_main import run_node
 from arl_planner.ros.params import Param
+from arl_planner.ros.transforms import (
+    TF,
+    TF_QOS,
+    TF_STATIC,
+    TF_TYPE,
+    static_transforms,
+    tf2_importable,
+    tf_from_odometry,
+)
 
 NODE_NAME = "arl_foxglove"
-TF, TF_STATIC = "/tf", "/tf_static"
-TF_TYPE = "tf2_msgs/msg/TFMessage"
-TF_QOS = {TF: QosSpec(reliability="reliable", durability="volatile", history="keep_last",
-                      depth=100),
-          TF_STATIC: QosSpec(reliability="reliable", durability="transient_local",
-                             history="keep_last", depth=1)}
-"""The QoS tf2's own publishers offer."""
 TF_SOURCES = ("auto", "ros", "odom")
 REQUEST_PERIOD = 0.05
 """Seconds between looks at the clients' (un)subscriptions, which arrive on server threads."""
@@ -132,73 +135,6 @@ def ros2msg_schema(msgtype: str) -> bytes:
     return text.encode()
 
 
-def _item_size(fmt: str) -> int:
-    """The size of the first item of a ``struct`` format (``"<7d"``: 8), its CDR alignment."""
-    return struct.calcsize("<" + fmt.lstrip("<0123456789")[0])
-
-
-class _Cdr:
-    """A little-endian CDR writer (alignment counted from after the 4-byte header)."""
-
-    def __init__(self) -> None:
-        self.buf = bytearray(b"\x00\x01\x00\x00")
-
-    def align(self, n: int) -> None:
-        self.buf += b"\0" * (-(len(self.buf) - 4) % n)
-
-    def pack(self, fmt: str, *values: Any) -> None:
-        self.align(_item_size(fmt))
-        self.buf += struct.pack(fmt, *values)
-
-    def string(self, raw: bytes) -> None:
-        self.pack("<I", len(raw) + 1)
-        self.buf += raw + b"\0"
-
-
-class _CdrReader:
-    def __init__(self, raw: bytes) -> None:
-        if len(raw) < 4 or raw[1] != 1:
-            raise ValueError("not little-endian CDR")
-        self.raw, self.at = raw, 4
-
-    def take(self, fmt: str) -> tuple[Any, ...]:
-        self.at += -(self.at - 4) % _item_size(fmt)
-        values = struct.unpack_from(fmt, self.raw, self.at)
-        self.at += struct.calcsize(fmt)
-        return values
-
-    def string(self) -> bytes:
-        (n,) = self.take("<I")
-        if n < 1 or self.at + n > len(self.raw):
-            raise ValueError("a string runs past the message")
-        text = self.raw[self.at:self.at + n - 1]
-        self.at += n
-        return text
-
-
-def tf_from_odometry(raw: bytes) -> bytes:
-    """A ``tf2_msgs/TFMessage`` (CDR) of one transform, the odometry's frame -> its child
-    frame at its pose and stamp, from a raw ``nav_msgs/Odometry`` (CDR), without rclpy.
-
-    Raises:
-        ValueError: If ``raw`` is not a little-endian CDR Odometry.
-    """
-    try:
-        odom = _CdrReader(raw)
-        sec, nanosec = odom.take("<iI")
-        frame, child = odom.string(), odom.string()
-        pose = odom.take("<7d")  # position x y z, orientation x y z w
-    except struct.error as exc:
-        raise ValueError(f"not an Odometry message: {exc}") from exc
-    out = _Cdr()
-    out.pack("<I", 1)
-    out.pack("<iI", sec, nanosec)
-    out.string(frame)
-    out.string(child)
-    out.pack("<7d", *pose)
-    return bytes(out.buf)
-
-
 class FoxgloveBridge(Node):
     """Serves the stack's topics to Foxglove (see the module's docstring)."""
 
@@ -212,7 +148,7 @@ class FoxgloveBridge(Node):
         tf_source = str(value("tf_source").value)
         if tf_source not in TF_SOURCES:
             raise ValueError(f"tf_source {tf_source!r}: expected one of {TF_SOURCES}")
-        tf_importable = _importable(TF_TYPE)
+        tf_importable = tf2_importable()
         if tf_source == "ros" and not tf_importable:
             raise ValueError("tf_source 'ros': tf2_msgs cannot be imported here (a pip set-up); "
                              "use 'auto' or 'odom'")
@@ -247,8 +183,6 @@ class FoxgloveBridge(Node):
     # Channels ---------------------------------------------------------------------------
 
     def _advertise_known(self, topic: str) -> None:
-        if topic == TF_STATIC and self.derive_tf:
-            return  # not importable here (or not wanted): nothing to relay it with
         known = self.known.get(topic)
         if known is None:
             self.get_logger().warning(f"topic {topic}: its type is not known yet; it is "
@@ -262,7 +196,7 @@ class FoxgloveBridge(Node):
             return
         try:
             schema = ros2msg_schema(msgtype)
-            if not (topic == TF and self.derive_tf):
+            if not (topic in TF_QOS and self.derive_tf):
                 ros_io.message_type(msgtype)  # subscribing needs the type installed here
         except ValueError as exc:
             self.get_logger().warning(f"not serving {topic}: {exc}")
@@ -295,15 +229,23 @@ class FoxgloveBridge(Node):
     def _apply_requests(self) -> None:
         if self._requests.empty():
             return
+        static_joined = False
         while True:
             try:
                 topic, change = self._requests.get_nowait()
             except queue.Empty:
                 break
             self.watchers[topic] = max(self.watchers[topic] + change, 0)
+            static_joined |= topic == TF_STATIC and change > 0
         needed = {t for t, n in self.watchers.items() if n > 0 and t in self.channels}
-        if self.derive_tf and TF in needed:
-            needed = (needed - {TF}) | {self.topics.odom.name}
+        if self.derive_tf:
+            if static_joined and TF_STATIC in needed:
+                # From the contract, sent when a client subscribes, as a latched publisher
+                # would (those already watching get it again: harmless for static transforms).
+                self.channels[TF_STATIC][0].log(static_transforms())
+            needed -= {TF_STATIC}
+            if TF in needed:
+                needed = (needed - {TF}) | {self.topics.odom.name}
         for topic in set(self.subscriptions_by_topic) - needed:
             self.destroy_subscription(self.subscriptions_by_topic.pop(topic))
         for topic in needed - set(self.subscriptions_by_topic):
@@ -386,14 +328,6 @@ class FoxgloveBridge(Node):
         if server is not None:
             server.stop()
         super().destroy_node()
-
-
-def _importable(msgtype: str) -> bool:
-    try:
-        ros_io.message_type(msgtype)
-        return True
-    except ValueError:
-        return False
 
 
 def _relay(channel: foxglove.Channel,

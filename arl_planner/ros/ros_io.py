@@ -42,8 +42,10 @@ from arl_planner.contract.observation import (
 from arl_planner.contract.topics import QosSpec, default_topics
 from arl_planner.ros import path_wire
 
-MAP_FRAME = "map"
-BASE_FRAME = "base_link"
+MAP_FRAME = default_topics().frames.map
+BASE_FRAME = default_topics().frames.base
+SENSOR_FRAMES = {key: sensor.frame_id for key, sensor in default_topics().frames.sensors.items()}
+"""The frame each sensor's scans are stamped in, by topic key (the contract's ``frames``)."""
 _NUDGES = (0, 1, -1, 2, -2, 3, -3, 4, -4)
 
 
@@ -377,8 +379,9 @@ def frame_messages(frame: plain.Frame) -> FrameMessages:
     msg.pose.pose = pose_message(odom.x, odom.y, odom.yaw)
     msg.twist.twist.linear.x = float(odom.speed)
     msg.twist.twist.angular.z = float(odom.yaw_rate)
-    return FrameMessages(odom=msg, lidar=scan_message(frame.lidar, stamp),
-                         side=scan_message(frame.side, stamp),
+    return FrameMessages(odom=msg,
+                         lidar=scan_message(frame.lidar, stamp, SENSOR_FRAMES["lidar"]),
+                         side=scan_message(frame.side, stamp, SENSOR_FRAMES["side"]),
                          centerline=path_bytes(frame.centerline, stamp),
                          checkpoints=path_bytes(frame.checkpoints, stamp),
                          cmd_applied=joy_message(frame.cmd_applied, stamp))

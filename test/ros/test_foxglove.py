@@ -1,6 +1,6 @@
 """The live view: ``arl stack --foxglove PORT`` serves the running stack to a real WebSocket
 client speaking the Foxglove protocol (``websockets``, not the SDK): it subscribes, receives
-decodable odometry and /tf, reads the planner's parameters and calls ``~/retrain``."""
+decodable odometry, /tf and /tf_static, reads the planner's parameters and calls ``~/retrain``."""
 
 from __future__ import annotations
 
@@ -103,8 +103,9 @@ def test_a_foxglove_client_watches_the_running_stack(ros_domain: int, tmp_path: 
                              env=dict(os.environ, PYTHONUNBUFFERED="1"), text=True)
     try:
         client = Client(port, timeout=30)
-        odom, tf, road = TOPICS.odom.name, "/tf", TOPICS.road_markers.name
-        client.pump(lambda: {odom, tf, road} <= set(client.channels)
+        odom, tf, road, static = (TOPICS.odom.name, "/tf", TOPICS.road_markers.name,
+                                  "/tf_static")
+        client.pump(lambda: {odom, tf, road, static} <= set(client.channels)
                     and TOPICS.services["retrain"].name in client.services, 15)
         assert {"parameters", "services"} <= set(client.info["capabilities"])
         # Every topic of topics.yaml, as CDR with its ros2msg schema.
@@ -113,11 +114,12 @@ def test_a_foxglove_client_watches_the_running_stack(ros_domain: int, tmp_path: 
             assert (channel["encoding"], channel["schemaName"], channel["schemaEncoding"]) == (
                 "cdr", spec.type, "ros2msg"), channel
         assert client.channels[tf]["schemaName"] == "tf2_msgs/msg/TFMessage"
+        assert client.channels[static]["schemaName"] == "tf2_msgs/msg/TFMessage"
         client.send({"op": "subscribe", "subscriptions": [
             {"id": i, "channelId": client.channels[t]["id"]} for i, t in
-            enumerate((odom, tf, road))]})
-        client.pump(lambda: all(len(client.data.get(i, [])) >= (1 if i == 2 else 20)
-                                for i in range(3)), 20)
+            enumerate((odom, tf, road, static))]})
+        client.pump(lambda: all(len(client.data.get(i, [])) >= (1 if i >= 2 else 20)
+                                for i in range(4)), 20)
         odoms = [deserialize_message(raw, Odometry) for raw in client.data[0]]
         assert {(o.header.frame_id, o.child_frame_id) for o in odoms} == {("map", "base_link")}
         store = get_typestore(Stores.ROS2_JAZZY)
@@ -131,6 +133,13 @@ def test_a_foxglove_client_watches_the_running_stack(ros_domain: int, tmp_path: 
             pose = by_stamp[(t.header.stamp.sec, t.header.stamp.nanosec)].pose.pose
             assert (t.transform.translation.x, t.transform.rotation.w) == (pose.position.x,
                                                                           pose.orientation.w)
+        # The sensors' mounting, as the contract gives it (what the bags hold too).
+        (mounts,) = {tuple((t.header.frame_id, t.child_frame_id, t.transform.translation.z)
+                           for t in store.deserialize_cdr(raw, "tf2_msgs/msg/TFMessage")
+                           .transforms) for raw in client.data[3]}
+        frames = TOPICS.frames
+        assert mounts == tuple((frames.base, s.frame_id, s.height)
+                               for s in frames.sensors.values())
         assert len(store.deserialize_cdr(client.data[2][-1],
                                          "visualization_msgs/msg/MarkerArray").markers) > 1
         # The planner's parameters, read through its parameter services.

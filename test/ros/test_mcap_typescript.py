@@ -1,7 +1,8 @@
 """An independent check of the bags: a recorded run read by the official MCAP TypeScript reader
 (``@mcap/core`` under node, what Foxglove reads files with; test/mcap_ts/read_mcap.mjs), which
-must find every channel with its schema, the message counts and the metadata records that the
-Python side wrote. ``make node-deps`` (part of ``make test``) installs it with ``npm ci``."""
+must find every channel with its schema (/tf and /tf_static among them), the message counts
+and the metadata records that the Python side wrote. ``make node-deps`` (part of ``make
+test``) installs it with ``npm ci``."""
 
 from __future__ import annotations
 
@@ -17,7 +18,9 @@ from rosbags.typesys import Stores, get_typestore
 
 from arl_planner.apps.stack import StackOptions, run_stack
 from arl_planner.bag.bag import iter_messages, open_bag
+from arl_planner.bag.metadata import RUN_RECORD, VERSIONS_RECORD
 from arl_planner.contract.topics import default_topics
+from arl_planner.ros.transforms import TF_TYPE
 
 pytestmark = pytest.mark.ros
 
@@ -75,6 +78,9 @@ def test_the_typescript_reader_reads_a_recorded_bag(ros_domain: int, tmp_path: P
     for key in (default_topics().odom.name, default_topics().episode_outcome.name,
                 default_topics().planner_status.name):
         assert present.get(key), f"no {key} in the bag"
+    # The transforms the recorder writes: tf2_msgs/TFMessage, one /tf per odometry message.
+    assert topics["/tf"]["schemaName"] == topics["/tf_static"]["schemaName"] == TF_TYPE
+    assert present["/tf"] == present[default_topics().odom.name] and present["/tf_static"] == 1
     # The CRCs the reader did not check itself, recomputed in node.
     for part in ("dataSection", "summary"):
         crc = ts["crc"][part]
@@ -84,6 +90,11 @@ def test_the_typescript_reader_reads_a_recorded_bag(ros_domain: int, tmp_path: P
     assert ts["metadata"] == ts["stream"]["metadata"] == python and python
     assert ts["metadataIndexes"] == [m["name"] for m in python]
     assert ts["statistics"]["metadataCount"] == len(python)
+    # What was recorded (Foxglove lists these records).
+    records = {m["name"]: m["metadata"] for m in ts["metadata"]}
+    assert set(records) == {RUN_RECORD, VERSIONS_RECORD, "rosbag2"}
+    assert (records[RUN_RECORD]["scenario"], records[RUN_RECORD]["seed"]) == ("s1", "2")
+    assert records[RUN_RECORD]["policy_sha256"] and records[VERSIONS_RECORD]
     (rosbag2,) = [m for m in ts["metadata"] if m["name"] == "rosbag2"]
     info = yaml.safe_load(rosbag2["metadata"]["serialized_metadata"])  # rosbag2's own record
     assert info["message_count"] == sum(counts.values())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -18,6 +19,7 @@ from arl_planner.apps.offline_recording import record_offline
 from arl_planner.apps.stack import StackOptions, run_stack
 from arl_planner.bag.bag import decode, iter_messages, open_bag
 from arl_planner.bag.bag_eval import evaluate_bag
+from arl_planner.bag.metadata import RUN_RECORD, VERSIONS_RECORD, git_revision
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.ros import ros_io
 
@@ -28,7 +30,7 @@ TOPICS = default_topics()
 
 
 def test_stack_records_every_message_and_the_bag_gives_the_live_metrics(
-        ros_domain: int, tmp_path: Path, checkpoint: Path) -> None:
+        ros_domain: int, tmp_path: Path, checkpoint: Path, check_transforms) -> None:
     options = StackOptions(scenario="s1", policy=str(checkpoint), episodes=2, seed=4,
                            domain_id=ros_domain, with_adapter=False, record=True,
                            bag_dir=tmp_path, run="run")
@@ -55,6 +57,28 @@ def test_stack_records_every_message_and_the_bag_gives_the_live_metrics(
     stamps = _stamps(tmp_path / "run", (TOPICS.odom.name, TOPICS.cmd.name))
     frames, cmds = stamps[TOPICS.odom.name], stamps[TOPICS.cmd.name]
     assert cmds <= frames and frames - cmds <= {max(frames)}, sorted(frames - cmds)
+    # The transforms: written by the recorder from the odometry (tf2_msgs does not import
+    # here), one /tf per odometry message, /tf_static once.
+    assert check_transforms(tmp_path / "run") == counts[TOPICS.odom.name]
+    # The metadata records: what was run, from the outcomes and the planner's status.
+    run = rec.scan.metadata[RUN_RECORD]
+    actor = (checkpoint / "actor.safetensors").read_bytes()
+    assert run == {"scenario": "s1", "seed": "4", "recorded_by": "arl_recorder",
+                   "map_seeds": json.dumps({str(i): int(e["map_seed"])
+                                            for i, e in enumerate(report["episodes"])}),
+                   "policy": str(checkpoint), "policy_path": str(checkpoint.resolve()),
+                   "policy_sha256": hashlib.sha256(actor).hexdigest(),
+                   "git_revision": git_revision()}
+    scan = open_bag(tmp_path / "run")
+    went_live: dict[str, str] = {}
+    for t, _, raw in iter_messages(scan):
+        if t == TOPICS.planner_status.name:
+            msg = decode(scan.types[t], raw)
+            went_live.setdefault(ros_io.diagnostic_values(msg)["policy_version"],
+                                 str(ros_io.from_time(msg.header.stamp)))
+    assert went_live and rec.scan.metadata[VERSIONS_RECORD] == went_live
+    assert [v["version"] for v in report["recording"]["policy_versions"]] == sorted(
+        int(v) for v in went_live)
 
 
 def _stamps(bag: Path, topics: tuple[str, ...]) -> dict[str, set[int]]:

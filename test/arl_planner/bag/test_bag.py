@@ -3,7 +3,9 @@ metrics, the candidate policy open-loop, transitions for offline learning."""
 
 from __future__ import annotations
 
+import hashlib
 import itertools
+import json
 import shutil
 from pathlib import Path
 
@@ -20,15 +22,18 @@ from arl_planner.bag.bag_eval import (
     bag_transitions,
     episode_versions,
     evaluate_bag,
+    format_bag_report,
     load_recording,
     plot_bag,
     success_trend,
     version_runs,
 )
+from arl_planner.bag.metadata import RUN_RECORD, VERSIONS_RECORD, RunMetadata, git_revision
 from arl_planner.contract.topics import default_topics
 from arl_planner.rl.metrics import summarise
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.ros import ros_io
+from arl_planner.ros.transforms import TF, TF_QOS, TF_TYPE
 
 TOPICS = default_topics()
 
@@ -72,7 +77,59 @@ def test_offline_metrics_equal_those_of_the_run(recorded, tmp_path: Path) -> Non
     # Two episodes: two blocks of the trend; no planner ran, so no policy version.
     assert [b["episodes"] for b in report["trend"]] == [[0, 1], [1, 2]]
     assert report["versions"] == [{"version": None, "first_episode": 0, "episodes": 2,
+                                   "live_from_ns": None,
                                    "success": report["summary"]["outcomes"]["success"]["rate"]}]
+
+
+def test_an_offline_bag_holds_the_transforms_and_the_metadata(recorded,
+                                                              check_transforms) -> None:
+    path, records = recorded
+    assert check_transforms(path) == sum(r.steps + 1 for r in records)
+    with (path / "run.mcap").open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        records_read = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    schemas = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    assert schemas[TF].name == TF_TYPE and schemas[TF].encoding == "ros2msg"
+    assert b"geometry_msgs/TransformStamped[] transforms" in schemas[TF].data
+    run = records_read[RUN_RECORD]
+    actor = resolve_policy("default") / "actor.safetensors"
+    assert run == {"scenario": "straight", "seed": "3",
+                   "map_seeds": json.dumps({str(i): r.map_seed for i, r in enumerate(records)}),
+                   "policy": "default", "policy_path": str(resolve_policy("default").resolve()),
+                   "policy_sha256": hashlib.sha256(actor.read_bytes()).hexdigest(),
+                   "git_revision": git_revision(), "recorded_by": "offline"}
+    assert records_read[VERSIONS_RECORD] == {}  # no planner ran
+    # Read back by the bag layer and shown by arl bag eval.
+    report, rec = evaluate_bag(path)
+    assert rec.scan.metadata[RUN_RECORD] == run and "rosbag2" in rec.scan.metadata
+    assert report["recording"] == RunMetadata.from_records(records_read).as_dict()
+    assert report["recording"]["map_seeds"] == {str(i): r.map_seed
+                                                for i, r in enumerate(records)}
+    assert report["skipped_unknown_types"] == {}  # /tf is read without tf2_msgs
+    text = format_bag_report(report)
+    assert "recorded (offline, git " in text and "scenario straight seed 3" in text
+    assert f"sha256 {run['policy_sha256'][:12]}" in text
+
+
+def test_the_metadata_gathers_what_the_topics_say() -> None:
+    meta = RunMetadata("arl_recorder", git_revision="abc1234")
+    meta.planner_status({"policy": "nope-not-a-policy", "policy_version": "-1"}, 5)
+    assert (meta.policy, meta.policy_path, meta.policy_sha256) == ("nope-not-a-policy", "", "")
+    for stamp, version in ((10, "0"), (20, "0"), (35, "1"), (50, ""), (60, "2")):
+        meta.planner_status({"policy": "default", "policy_version": version}, stamp)
+    meta.outcome({"scenario": "s1", "seed": "4", "episode": "0", "map_seed": "77"})
+    meta.outcome({"scenario": "s1", "seed": "4", "episode": "1", "map_seed": "78"})
+    assert meta.versions == {-1: 5, 0: 10, 1: 35, 2: 60}  # when each first went live
+    records = meta.records()
+    assert records[VERSIONS_RECORD] == {"-1": "5", "0": "10", "1": "35", "2": "60"}
+    assert records[RUN_RECORD]["map_seeds"] == '{"0": 77, "1": 78}'
+    back = RunMetadata.from_records(records)
+    assert back == meta
+    assert RunMetadata.from_records({"rosbag2": {}}) is None
+    runs = version_runs([{"outcome": "success", "policy_version": v} for v in (0, 0, 2)],
+                        meta.versions)
+    assert [(r["version"], r["live_from_ns"]) for r in runs] == [(0, 10), (2, 60)]
 
 
 def test_each_episode_gets_the_policy_version_live_at_its_last_frame() -> None:
@@ -143,9 +200,10 @@ def test_a_truncated_bag_is_read_up_to_the_damage(recorded, tmp_path: Path) -> N
 
 def _copy_bag(source: Path, bag: BagWriter, change=lambda _topic, raw: raw) -> BagWriter:
     """Write every message of ``source`` into ``bag``, through ``change(topic, raw)``."""
-    for topic, t, raw in iter_messages(open_bag(source)):
-        spec = next(s for s in TOPICS.topics.values() if s.name == topic)
-        bag.add_topic(topic, spec.type, [spec.qos])
+    qos = {s.name: s.qos for s in TOPICS.topics.values()} | TF_QOS
+    scan = open_bag(source)
+    for topic, t, raw in iter_messages(scan):
+        bag.add_topic(topic, scan.types[topic], [qos[topic]])
         bag.write(topic, t, change(topic, raw))
     return bag
 
@@ -163,8 +221,8 @@ def test_unknown_types_are_skipped_with_a_warning(recorded, tmp_path: Path,
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     path, records = recorded
     bag = BagWriter(tmp_path / "extra")
-    bag.add_topic("/tf", "tf2_msgs/msg/TFMessage", [TOPICS.odom.qos])
-    _copy_bag(path, bag).write("/tf", 1, b"\x00\x01\x00\x00" + b"\x00" * 4)
+    bag.add_topic("/extra", "tf2_msgs/msg/TF2Error", [TOPICS.odom.qos])
+    _copy_bag(path, bag).write("/extra", 1, b"\x00\x01\x00\x00" + b"\x00" * 12)
     bag.close()
     original = ros_io.message_type
 
@@ -174,10 +232,11 @@ def test_unknown_types_are_skipped_with_a_warning(recorded, tmp_path: Path,
         return original(name)
 
     monkeypatch.setattr(ros_io, "message_type", not_installed)
-    with pytest.warns(UserWarning, match="topic /tf: message type 'tf2_msgs/msg/TFMessage' is "
-                                         "unknown here; its 1 messages are skipped"):
+    # /tf and /tf_static are read without tf2_msgs: no warning for them.
+    with pytest.warns(UserWarning, match="topic /extra: message type 'tf2_msgs/msg/TF2Error' "
+                                         "is unknown here; its 1 messages are skipped"):
         report, _ = evaluate_bag(tmp_path / "extra")
-    assert report["skipped_unknown_types"] == {"/tf": "tf2_msgs/msg/TFMessage"}
+    assert report["skipped_unknown_types"] == {"/extra": "tf2_msgs/msg/TF2Error"}
     assert report["summary"] == summarise(records, dt=0.1)
 
 

@@ -76,10 +76,11 @@ def test_written_bags_carry_real_crcs(recorded: Path) -> None:
 
 def test_bags_without_crcs_are_still_read(recorded: Path, tmp_path: Path) -> None:
     """Bags recorded before CRCs were written (rosbags' own MCAP writer leaves them 0)."""
-    source = list(iter_messages(open_bag(recorded)))
+    scan = open_bag(recorded)
+    source = list(iter_messages(scan))
     writer = Writer(tmp_path / "old", version=9, storage_plugin=StoragePlugin.MCAP)
     writer.open()
-    types = {s.name: s.type for s in TOPICS.topics.values()}
+    types = scan.types
     conns: dict = {}
     for topic, t, raw in source:
         if topic not in conns:
@@ -169,11 +170,13 @@ limit = int(sys.argv[3])
 resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 from arl_planner.bag.bag import BagWriteError, BagWriter, iter_messages, open_bag
 from arl_planner.contract.topics import default_topics
-specs = {s.name: s for s in default_topics().topics.values()}
+from arl_planner.ros.transforms import TF_QOS
+qos = {s.name: s.qos for s in default_topics().topics.values()} | TF_QOS
 bag, error, n = BagWriter(Path(sys.argv[2])), None, 0
 try:
-    for n, (topic, t, raw) in enumerate(iter_messages(open_bag(Path(sys.argv[1]))), 1):
-        bag.add_topic(topic, specs[topic].type, [specs[topic].qos])
+    scan = open_bag(Path(sys.argv[1]))
+    for n, (topic, t, raw) in enumerate(iter_messages(scan), 1):
+        bag.add_topic(topic, scan.types[topic], [qos[topic]])
         bag.write(topic, t, raw)
         if n % 50 == 0:
             bag.flush()

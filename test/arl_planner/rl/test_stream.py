@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from arl_planner.contract.config import ConfigError
+from arl_planner.contract.config import ConfigError, config_dir, load_yaml
 from arl_planner.contract.topics import default_topics, parse_topics
 from arl_planner.rl.checkpoint import PolicyInfo
 from arl_planner.rl.online_learner import OnlineLearner
@@ -70,12 +70,13 @@ def test_learner_refuses_until_enough_transitions_then_swaps_a_new_actor(tmp_pat
 
 def test_topics_config_is_validated() -> None:
     assert default_topics().services["retrain"].name == "/arl_planner/retrain"
+    frames = load_yaml(config_dir() / "topics.yaml")["frames"]
     with pytest.raises(ConfigError, match="depth"):
         parse_topics({"topics": {"x": {"name": "/x", "type": "std_msgs/msg/Empty", "qos": {
             "reliability": "reliable", "durability": "volatile", "history": "keep_last",
-            "depth": 0}}}, "services": {}}, "t.yaml")
+            "depth": 0}}}, "services": {}, "frames": frames}, "t.yaml")
     with pytest.raises(ConfigError, match="missing"):
-        parse_topics({"topics": {}, "services": {}}, "t.yaml")
+        parse_topics({"topics": {}, "services": {}, "frames": frames}, "t.yaml")
 
 
 @pytest.mark.parametrize(("values", "message"), [

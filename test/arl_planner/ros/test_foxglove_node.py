@@ -1,20 +1,14 @@
-"""The Foxglove node's pure parts: where it may bind, the schemas, /tf from the odometry."""
+"""The Foxglove node's pure parts: where it may bind, the schemas, the parameters (its /tf
+and /tf_static: test_transforms.py)."""
 
 from __future__ import annotations
 
-import math
-
 import pytest
-from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterType, ParameterValue
-from rclpy.serialization import serialize_message
-from rosbags.typesys import Stores, get_typestore
 
 from arl_planner.apps.stack import StackOptions, node_commands
-from arl_planner.ros import foxglove_node, ros_io
+from arl_planner.ros import foxglove_node
 from arl_planner.ros.params import defaults
-
-STORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 @pytest.mark.parametrize("host", ["127.0.0.1", "127.0.0.2", "::1", "localhost"])
@@ -53,27 +47,6 @@ def test_schemas_are_ros2msg_text_with_their_dependencies() -> None:
         foxglove_node.TF_TYPE)
     with pytest.raises(ValueError, match="not a ROS 2 Jazzy message type"):
         foxglove_node.ros2msg_schema("nope/msg/Nope")
-
-
-@pytest.mark.parametrize(("frame", "child"), [("map", "base_link"), ("m", "b"),
-                                              ("odom_frame", "")])
-def test_tf_from_the_odometry_decodes_as_tf2_msgs(frame: str, child: str) -> None:
-    msg = Odometry(header=ros_io.header(12_345_600_000, frame), child_frame_id=child)
-    msg.pose.pose = ros_io.pose_message(101.25, -7.5, 0.3)
-    msg.pose.pose.position.z = 0.5
-    msg.twist.twist.linear.x = 9.0
-    raw = bytes(serialize_message(msg))
-    tf = STORE.deserialize_cdr(foxglove_node.tf_from_odometry(raw), foxglove_node.TF_TYPE)
-    (t,) = tf.transforms
-    assert (t.header.stamp.sec, t.header.stamp.nanosec) == (12, 345_600_000)
-    assert (t.header.frame_id, t.child_frame_id) == (frame, child)
-    v, q = t.transform.translation, t.transform.rotation
-    assert (v.x, v.y, v.z) == (101.25, -7.5, 0.5)
-    assert (q.x, q.y, q.z, q.w) == (0.0, 0.0, msg.pose.pose.orientation.z,
-                                    msg.pose.pose.orientation.w)
-    assert math.isclose(2 * math.atan2(q.z, q.w), 0.3)
-    with pytest.raises(ValueError):
-        foxglove_node.tf_from_odometry(raw[:40])
 
 
 def test_parameters_keep_their_types() -> None:
