@@ -99,7 +99,9 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     table = reproduce(args.runs, budget=args.budget, recipe=args.recipe, seeds=args.seeds,
                       models=args.models, episodes=args.episodes, threads=args.threads,
-                      train_only=args.train_only)
+                      train_only=args.train_only, workers=args.workers or 1,
+                      ray_address=args.ray_address, chunk=args.chunk,
+                      checkpoint_every_s=args.checkpoint_every)
     if table:
         print(json.dumps({name: {s: round(r["success"], 3) for s, r in row.items()}
                           for name, row in table["rows"].items()}))
@@ -128,7 +130,8 @@ def _eval(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
     report = evaluate(args.policy, args.scenarios, args.episodes, adaptive=args.adaptive,
-                      seed=args.seed, progress=not args.quiet)
+                      seed=args.seed, progress=not args.quiet, workers=args.workers or 1,
+                      ray_address=args.ray_address, chunk=args.chunk, threads=args.threads)
     print(format_table(report))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -230,6 +233,34 @@ def _retrain(args: argparse.Namespace) -> int:
     return 0 if result["success"] else 1
 
 
+def _positive(text: str) -> int:
+    """A positive integer argument."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not positive")
+    return value
+
+
+def _add_ray_arguments(parser: argparse.ArgumentParser, *, training: bool = False) -> None:
+    """``--workers``, ``--ray-address`` and ``--chunk`` (docs/cluster.md)."""
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_positive, metavar="N",
+                       help="run on a local Ray of N CPUs, started and stopped by the command "
+                            "(default 1: serial, in this process, without Ray)")
+    where.add_argument("--ray-address", metavar="ADDR",
+                       help="run on the Ray cluster at ADDR (HOST:PORT, or auto: RAY_ADDRESS, "
+                            "else the cluster `ray start` began on this machine)"
+                            + ("; training runs need --runs on storage every node sees"
+                               if training else ""))
+    parser.add_argument("--chunk", type=_positive, metavar="MAPS",
+                        help="on Ray: maps per task (default: a static sweep's share, at most "
+                             "10; an adaptive evaluation's whole scenario, as serial; a smaller "
+                             "chunk adapts each chunk on its own from the checkpoint)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``arl`` subcommand."""
     parser = argparse.ArgumentParser(prog="arl", description=__doc__)
@@ -275,7 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--json", type=Path, help="write the full report as JSON")
     evaluate.add_argument("--plot", type=Path, help="write a bar chart PNG")
     evaluate.add_argument("--threads", type=int, help="torch threads")
-    evaluate.add_argument("--quiet", action="store_true", help="no per-episode lines")
+    evaluate.add_argument("--quiet", action="store_true", help="no per-episode lines (on Ray: "
+                          "no progress bar)")
+    _add_ray_arguments(evaluate)
     evaluate.set_defaults(func=_eval)
 
     repro = sub.add_parser("reproduce", help="train, evaluate and tabulate the paper's models "
@@ -295,6 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="where runs, evaluations and results go (default runs/reproduce)")
     repro.add_argument("--threads", type=int, help="torch threads")
     repro.add_argument("--train-only", action="store_true", help="stop after training")
+    repro.add_argument("--checkpoint-every", type=float, default=300.0, metavar="SECONDS",
+                       help="wall seconds between a training run's resume states (default 300)")
+    _add_ray_arguments(repro, training=True)
     repro.set_defaults(func=_reproduce)
 
     shift = sub.add_parser("shift", help="adaptation under shift: train on one scenario, "

@@ -7,6 +7,9 @@ meet the same maps and traffic. With ``adaptive`` (checkpoints only) the paper's
 runs in-process: after each episode it may request a TD3 training session on the transitions
 collected so far, and the policy keeps changing while it is evaluated. Each scenario starts
 again from the checkpoint.
+
+The episodes run here one after another, or on Ray (``workers``, ``ray_address``) in chunks of
+maps (:func:`run_chunk`, :mod:`arl_planner.apps.distributed`, docs/cluster.md).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.td3 import TD3
 from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
 from arl_sim_bridge.expert import ExpertDriver
+from arl_sim_bridge.scenario import ScenarioConfig
 from arl_sim_bridge.world import World
 
 ADAPTIVE_BUFFER = 200_000
@@ -101,21 +105,66 @@ def make_driver(policy: str | Path, *, adaptive: bool = False) -> Driver:
     return Driver(f"{kind} {path}", lambda _env, obs: act(obs), info, agent)
 
 
-def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
-                  progress: bool) -> dict[str, Any]:
+@dataclass
+class Chunk:
+    """The episodes of one scenario on a contiguous range of its held-out maps: the unit of work
+    that a distributed sweep hands to a worker (:mod:`arl_planner.apps.distributed`).
+
+    Attributes:
+        scenario: The scenario's name as the report keys it.
+        start, stop: Episode indices ``start .. stop - 1`` (maps ``EVAL_SEED_START + i``).
+        seed: The chunk's seed of the adaptive module's updates and buffer (``seed + start``).
+        records: One per episode, in map order.
+        sessions: The adaptive module's training sessions (global episode indices).
+        final_average: The adaptive module's running average at the chunk's end (adaptive only).
+        dt: The simulation step, for the smoothness metrics.
+    """
+
+    scenario: str
+    start: int
+    stop: int
+    seed: int
+    records: list[EpisodeRecord]
+    sessions: list[dict[str, Any]]
+    final_average: float | None
+    dt: float
+
+
+def run_chunk(driver: Driver, scenario: str | ScenarioConfig, start: int, stop: int, *,
+              seed: int, name: str | None = None, progress: bool = False) -> Chunk:
+    """Drive episodes ``start .. stop - 1`` of ``scenario``: episode ``i`` on map
+    ``EVAL_SEED_START + i`` with reset seed ``seed + i``, whatever the chunk, so a static
+    evaluation's records do not depend on how the maps are split. An adaptive driver (one with
+    an agent) starts from its checkpoint at ``start`` and its updates and buffer are seeded with
+    ``seed + start``: the whole range in one chunk is the serial evaluation exactly, several
+    chunks adapt independently (their results depend on the chunking).
+
+    Args:
+        scenario: A name or path (the policy's scenario overrides are applied), or a config
+            with them already applied.
+        name: The scenario's name in the report (default: ``scenario`` itself, or the config's).
+    """
+    if not 0 <= start < stop:
+        raise ValueError(f"episode range {start}..{stop} is empty or negative")
     agent = driver.agent
     adaptive = agent is not None
+    chunk_seed = seed + start
     if adaptive:
-        torch.manual_seed(seed)  # the updates' target-policy noise: adaptive runs repeat exactly
+        torch.manual_seed(chunk_seed)  # the updates' target-policy noise: runs repeat exactly
         assert driver.info is not None  # an agent comes with its checkpoint's info
         module = AdaptiveModule(driver.info.train_avg_reward)
-        buffer = ReplayBuffer(default_layout().size, 2, ADAPTIVE_BUFFER, seed=seed)
+        buffer = ReplayBuffer(default_layout().size, 2, ADAPTIVE_BUFFER, seed=chunk_seed)
     # Evaluate with the reward the policy was trained with (it matters for the adaptive rules).
-    env = ArlDrivingEnv(scenario, overrides=driver.overrides,
-                        map_seeds=range(EVAL_SEED_START, EVAL_SEED_START + episodes))
+    maps = range(EVAL_SEED_START + start, EVAL_SEED_START + stop)
+    if isinstance(scenario, ScenarioConfig):
+        env = ArlDrivingEnv(scenario, map_seeds=maps)
+        label = name or scenario.name
+    else:
+        env = ArlDrivingEnv(scenario, overrides=driver.overrides, map_seeds=maps)
+        label = name or scenario
     records: list[EpisodeRecord] = []
     sessions: list[dict[str, Any]] = []
-    for i in range(episodes):
+    for i in range(start, stop):
         obs, info_step = env.reset(seed=seed + i, options={"map_seed": EVAL_SEED_START + i})
         steering, speed, done = [], [], False
         while not done:
@@ -138,20 +187,47 @@ def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
                 sessions.append({"episode": i, "rule": request.rule, "updates": request.updates,
                                  "trained": trained, "reason": request.reason})
         if progress:
-            print(f"  {scenario} episode {i + 1}/{episodes}: {record.outcome:13s} "
+            print(f"  {label} episode {i + 1}/{stop}: {record.outcome:13s} "
                   f"reward {record.reward:8.1f}  route {100 * record.route_completion:5.1f} %  "
                   f"{record.steps} steps", file=sys.stderr, flush=True)
     assert env.world is not None  # after the episodes' reset()
-    summary = summarise(records, dt=env.world.dt)
+    return Chunk(label, start, stop, chunk_seed, records, sessions,
+                 module.average if adaptive else None, env.world.dt)
+
+
+def summarise_chunks(chunks: list[Chunk]) -> dict[str, Any]:
+    """One scenario's summary from its chunks (any order; together they must cover the
+    episodes ``0 .. n - 1`` once): :func:`arl_planner.rl.metrics.summarise` of the records in
+    map order, the per-episode records, and the adaptive statistics."""
+    chunks = sorted(chunks, key=lambda c: c.start)
+    expected = 0
+    for chunk in chunks:
+        if chunk.start != expected:
+            raise ValueError(f"chunks of {chunk.scenario} cover episodes up to {expected}, then "
+                             f"start at {chunk.start}")
+        expected = chunk.stop
+    records = [r for chunk in chunks for r in chunk.records]
+    summary = summarise(records, dt=chunks[0].dt)
     # Per episode, for comparisons paired on the maps (McNemar's test, bootstraps over maps).
     summary["records"] = [{"map_seed": r.map_seed, "outcome": r.outcome,
                            "reward": round(r.reward, 3), "steps": r.steps,
                            "route_completion": round(r.route_completion, 4)} for r in records]
-    if adaptive:
+    if chunks[0].final_average is not None:  # adaptive
+        sessions = [s for chunk in chunks for s in chunk.sessions]
         summary["adaptive"] = {"sessions": len(sessions),
                                "updates": sum(s["updates"] for s in sessions if s["trained"]),
-                               "final_average": module.average, "log": sessions}
+                               "final_average": chunks[-1].final_average, "log": sessions}
+        if len(chunks) > 1:  # each chunk adapted on its own, from the checkpoint
+            summary["adaptive"]["chunks"] = [
+                {"start": c.start, "stop": c.stop, "seed": c.seed,
+                 "final_average": c.final_average} for c in chunks]
     return summary
+
+
+def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
+                  progress: bool) -> dict[str, Any]:
+    return summarise_chunks([run_chunk(driver, scenario, 0, episodes, seed=seed,
+                                       progress=progress)])
 
 
 def trains_adaptively(policy: str | Path) -> bool:
@@ -165,16 +241,23 @@ def trains_adaptively(policy: str | Path) -> bool:
 
 
 def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
-             adaptive: bool | None = None, seed: int = 0,
-             progress: bool = True) -> dict[str, Any]:
+             adaptive: bool | None = None, seed: int = 0, progress: bool = True,
+             workers: int = 1, ray_address: str | None = None, chunk: int | None = None,
+             threads: int | None = None) -> dict[str, Any]:
     """Evaluate ``policy`` (see :func:`make_driver`) on each scenario for ``episodes`` held-out
     maps, with the adaptive module when ``adaptive`` (default: :func:`trains_adaptively`).
+
+    With ``workers`` 1 and no ``ray_address`` the episodes run here, one after another (Ray is
+    not imported). Otherwise they run on Ray (:func:`arl_planner.apps.distributed.evaluate_sweep`):
+    a local Ray of ``workers`` CPUs started and stopped here, or the cluster at ``ray_address``
+    (``"auto"``: ``RAY_ADDRESS``, else a cluster started on this machine), in tasks of ``chunk``
+    maps of one scenario. A static evaluation's records are the serial ones, bit for bit.
 
     Returns:
         ``{"policy", "driver", "adaptive", "episodes", "seed", "scenarios": {name: summary}}``
         where each summary is :func:`arl_planner.rl.metrics.summarise`'s dict (outcome counts and
         rates with 95 % Wilson intervals, mean episode length in steps, ...), plus adaptive
-        statistics.
+        statistics; on Ray also ``"distributed"`` (tasks, chunk size, work per node).
 
     Raises:
         ValueError: If ``episodes`` is not positive, or ``adaptive`` is asked of a rule-based
@@ -184,6 +267,12 @@ def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
         raise ValueError(f"episodes is {episodes}, expected a positive number")
     if adaptive is None:
         adaptive = trains_adaptively(policy)
+    if workers != 1 or ray_address is not None:
+        from arl_planner.apps.distributed import EvalJob, evaluate_sweep
+
+        job = EvalJob(policy, tuple(scenarios), episodes, adaptive, seed)
+        return evaluate_sweep([job], workers=workers, address=ray_address, chunk=chunk,
+                              threads=threads, progress=progress)[0]
     driver = make_driver(policy, adaptive=adaptive)  # refuses a bad policy before any episode
     name, results = driver.name, {}
     for i, scenario in enumerate(scenarios):
@@ -191,8 +280,14 @@ def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
             driver = make_driver(policy, adaptive=adaptive)
         results[scenario] = _run_scenario(driver, scenario, episodes, seed=seed,
                                           progress=progress)
-    return {"policy": str(policy), "driver": name, "adaptive": adaptive, "episodes": episodes,
-            "seed": seed, "scenarios": results}
+    return make_report(policy, name, adaptive, episodes, seed, results)
+
+
+def make_report(policy: str | Path, driver: str, adaptive: bool, episodes: int, seed: int,
+           scenarios: dict[str, Any]) -> dict[str, Any]:
+    """An evaluation report (see :func:`evaluate`) from its per-scenario summaries."""
+    return {"policy": str(policy), "driver": driver, "adaptive": adaptive, "episodes": episodes,
+            "seed": seed, "scenarios": scenarios}
 
 
 def format_table(report: dict[str, Any]) -> str:

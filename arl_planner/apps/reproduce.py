@@ -15,23 +15,25 @@ Two recipes: ``paper`` trains each model as ``msg_configs/models/m<k>.yaml`` say
 authors' hyper-parameters and -50 penalties); ``ours`` gives each model the training changes
 of the default policy (``models/default.yaml``: its scenario overrides, evaluation period and
 TD3 settings) and keeps what tells the four apart (steps, lateral reward, static or adaptive).
+
+With ``--workers N`` or ``--ray-address`` the training runs are Ray tasks and the evaluations one
+sweep of Ray tasks (:mod:`arl_planner.apps.distributed`, docs/cluster.md).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import sys
 from collections.abc import Callable, Iterable
-from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from arl_planner.apps.evaluation import RULE_DRIVERS, evaluate
-from arl_planner.apps.experiment import train_model
+from arl_planner.apps.evaluation import RULE_DRIVERS
 from arl_planner.apps.model_variants import ModelConfig, load_model
 from arl_planner.bag.plots import pyplot
 
@@ -284,49 +286,78 @@ def plot_learning_curves(run_dirs: dict[str, Path], path: Path) -> Path:
 def reproduce(runs: Path, *, budget: str = "quarter", recipe: str = "paper",
               seeds: int | dict[str, int] = 2, models: Iterable[str] = MODELS,
               episodes: int = 200, threads: int | None = None, train_only: bool = False,
+              workers: int = 1, ray_address: str | None = None, chunk: int | None = None,
+              checkpoint_every_s: float = 300.0,
               log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> dict:
     """Train what is missing, evaluate what is missing, write the results; return the table.
 
     Args:
         seeds: Training seeds per model (0..n-1): one count for all, or a count per model.
+        workers, ray_address: Serial here (1, None), or on Ray: a local Ray of ``workers`` CPUs
+            or the cluster at ``ray_address`` (see :mod:`arl_planner.apps.distributed`); each
+            training run is then a task with ``threads`` CPUs (default 1) and the evaluations
+            one sweep of tasks of ``chunk`` maps. ``runs`` must then be on storage every node
+            sees.
+        checkpoint_every_s: Wall seconds between a training run's resume states.
 
     Raises:
         ValueError: for an unknown budget, recipe or model, or non-positive seeds or episodes.
     """
+    from arl_planner.apps.distributed import (
+        EvalJob,
+        TrainRun,
+        evaluate_sweep,
+        is_serial,
+        ray_session,
+        run_finished,
+        train_runs,
+    )
+
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
+    serial = is_serial(workers, ray_address)
     models = list(models)
     counts = seeds_per_model(seeds, models)
     root = runs / f"{recipe}-{budget}"
-    run_dirs: dict[str, Path] = {}
-    for model in models:
-        for seed in range(counts[model]):
-            config = run_model(model, seed, budget, recipe)
-            name = f"{model}-seed{seed}"
-            run_dirs[name] = root / name
-            log(f"train {name}: {config.steps} steps -> {run_dirs[name]}")
-            train_model(config, run_dirs[name], threads=threads,
-                        command=["arl", "reproduce", "--budget", budget, "--recipe", recipe])
-    if train_only:
-        return {}
+    command = ["arl", "reproduce", "--budget", budget, "--recipe", recipe]
+    training = [TrainRun(f"{model}-seed{seed}", run_model(model, seed, budget, recipe),
+                         root / f"{model}-seed{seed}", command)
+                for model in models for seed in range(counts[model])]
+    run_dirs = {run.name: run.out for run in training}
+    jobs: list[tuple[Path, EvalJob]] = []
+    if not train_only:
+        for model in models:
+            for mode in MODES:
+                for seed in range(counts[model]):
+                    name = f"{model}-seed{seed}"
+                    jobs.append((root / "eval" / f"{name}-{mode}.json",
+                                 EvalJob(run_dirs[name] / CHECKPOINT, SCENARIOS, episodes,
+                                         mode == "adaptive")))
+        jobs += [(root / "eval" / f"{driver}.json", EvalJob(driver, SCENARIOS, episodes, False))
+                 for driver in RULE_DRIVERS]
+    todo = [(path, job) for path, job in jobs if not path.is_file()]
+    needs_ray = not serial and (todo or not all(run_finished(r.out) for r in training))
+    with ray_session(workers, ray_address) if needs_ray else contextlib.nullcontext():
+        train_runs(training, workers=workers, address=ray_address, threads=threads,
+                   checkpoint_every_s=checkpoint_every_s, log=log)
+        if train_only:
+            return {}
+        for _, job in todo:
+            log(f"evaluate {_job_name(job)} on {episodes} maps per scenario")
+        evaluate_sweep([job for _, job in todo], workers=workers, address=ray_address,
+                       chunk=chunk, threads=threads, progress=not serial,
+                       on_report=lambda index, report: _write_json(todo[index][0], report))
     results = root / "results"
     results.mkdir(parents=True, exist_ok=True)
+    reports = {path: json.loads(path.read_text()) for path, _ in jobs}
     table_runs: dict[tuple[str, str], list[dict]] = {}
-    for model in models:
-        for mode in MODES:
-            table_runs[model, mode] = []
-            for seed in range(counts[model]):
-                name = f"{model}-seed{seed}"
-                log(f"evaluate {name} {mode} on {episodes} maps per scenario")
-                table_runs[model, mode].append(_cached(
-                    root / "eval" / f"{name}-{mode}.json",
-                    partial(evaluate, run_dirs[name] / CHECKPOINT, list(SCENARIOS), episodes,
-                            adaptive=mode == "adaptive", progress=False)))
     references = {}
-    for driver in RULE_DRIVERS:
-        log(f"evaluate the {driver} on {episodes} maps per scenario")
-        references[driver] = _cached(root / "eval" / f"{driver}.json", partial(
-            evaluate, driver, list(SCENARIOS), episodes, progress=False))
+    for path, job in jobs:
+        if str(job.policy) in RULE_DRIVERS:
+            references[str(job.policy)] = reports[path]
+        else:
+            model = Path(job.policy).parent.name.split("-seed")[0]
+            table_runs.setdefault((model, MODES[job.adaptive]), []).append(reports[path])
     table = summarise_table(table_runs, references)
     _write_json(results / "results.json", {"budget": budget, "recipe": recipe,
                                            "episodes": episodes, "seeds": counts, **table})
@@ -335,3 +366,9 @@ def reproduce(runs: Path, *, budget: str = "quarter", recipe: str = "paper",
     plot_learning_curves(run_dirs, results / "learning_curves.png")
     log(f"results in {results}")
     return table
+
+
+def _job_name(job: Any) -> str:
+    if str(job.policy) in RULE_DRIVERS:
+        return f"the {job.policy}"
+    return f"{Path(job.policy).parent.name} {MODES[job.adaptive]}"
