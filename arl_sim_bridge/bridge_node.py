@@ -20,6 +20,7 @@ from arl_planner.contract.config import ConfigError
 from arl_planner.contract.frame import Frame
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.ros import params, ros_io
+from arl_planner.ros.guard import CallbackGuard
 from arl_planner.ros.node_main import run_node
 from arl_planner.ros.params import Param
 from arl_planner.ros.transforms import (
@@ -91,8 +92,9 @@ class SimBridge(Node):
         if self.tf_pubs:
             self.tf_pubs[TF_STATIC].publish(static_transforms())
         cmd = self.topics.cmd
-        self.create_subscription(Joy, cmd.name, self._on_cmd, ros_io.qos_profile(cmd.qos),
-                                 **ros_io.HOT_PATH_SUB)
+        self.guard = CallbackGuard(self)
+        self.create_subscription(Joy, cmd.name, self.guard.wrap(cmd.name, self._on_cmd),
+                                 ros_io.qos_profile(cmd.qos), **ros_io.HOT_PATH_SUB)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.finished = False
         self.started = False
@@ -146,7 +148,7 @@ class SimBridge(Node):
     def _advance(self, axes: list[float] | tuple[float, ...], latency_s: float = -1.0) -> None:
         command, reason = sanitize_command(axes)
         if reason:
-            self.get_logger().warning(reason)
+            self.guard.log("bad_command", reason)
             self._status(reason, {"event": "bad_command"})
         report = self.sim.step(command)
         stamp = report.frame.stamp_ns
@@ -163,8 +165,9 @@ class SimBridge(Node):
         self.get_logger().info(f"episode {report.outcome['episode']}: {report.outcome}")
         limit = self.get_parameter("episode_limit").value
         if limit and self.sim.episodes >= limit:
-            self._status(f"finished {self.sim.episodes} episodes", {"event": "finished"},
-                         warn=False)
+            dropped = sum(self.guard.dropped.values())
+            self._status(f"finished {self.sim.episodes} episodes",
+                         {"event": "finished", "dropped_messages": dropped}, warn=False)
             self.finished = True
             self.timer.cancel()
             return
@@ -208,6 +211,8 @@ class SimBridge(Node):
             self._publish_frame(self.sim.frame)
 
     def _on_cmd(self, msg: Joy) -> None:
+        # A command over its size cap or stamped before 0 raises: the guard drops it.
+        ros_io.check_size("cmd", msg)
         if self.finished:
             return
         if self.mode == "realtime":

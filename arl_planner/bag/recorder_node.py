@@ -29,7 +29,6 @@ from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -37,8 +36,9 @@ from rclpy.serialization import deserialize_message
 from arl_planner.bag.bag import BagWriteError, BagWriter, check_run_name, default_run_name
 from arl_planner.bag.metadata import RunMetadata
 from arl_planner.contract.topics import QosSpec, default_topics
-from arl_planner.ros import ros_io
+from arl_planner.ros import params, ros_io
 from arl_planner.ros.node_main import run_node
+from arl_planner.ros.params import Param
 from arl_planner.ros.transforms import (
     TF,
     TF_QOS,
@@ -50,6 +50,17 @@ from arl_planner.ros.transforms import (
 )
 
 NODE_NAME = "arl_recorder"
+PARAMS = {
+    "topics": Param("topics to record (default: every topic of msg_configs/topics.yaml)",
+                    read_only=True,
+                    computed=lambda: [spec.name for spec in default_topics().topics.values()]),
+    "bag_dir": Param("directory of the bags", read_only=True),
+    "flush_period": Param("seconds between MCAP chunk ends: at most this much is lost to a "
+                          "kill -9", 0.05, 60.0, read_only=True),
+    "run": Param("bag name under bag_dir ([A-Za-z0-9_.-]+; empty: run-<UTC time>); an existing "
+                 "bag is never overwritten", read_only=True),
+}
+"""The recorder's parameters; their defaults are in msg_configs/params/arl_recorder.yaml."""
 DRAIN_QUIET = 0.3
 DRAIN_TIMEOUT = 5.0
 """After a stop signal: write arriving messages until none came for DRAIN_QUIET s (at most
@@ -71,19 +82,7 @@ class Recorder(Node):
         """Why recording stopped (the disk is full); None while it goes on."""
         known = default_topics()
         self._known = {spec.name: spec for spec in known.topics.values()}
-        self.declare_parameter("topics", [spec.name for spec in known.topics.values()],
-                               ParameterDescriptor(description="topics to record (default: every "
-                                                   "topic of msg_configs/topics.yaml)",
-                                                   read_only=True))
-        self.declare_parameter("bag_dir", "bags", ParameterDescriptor(
-            description="directory of the bags", read_only=True))
-        self.declare_parameter("flush_period", 1.0, ParameterDescriptor(
-            description="seconds between MCAP chunk ends: at most this much is lost to a "
-                        "kill -9 (0.05 to 60)", read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
-        self.declare_parameter("run", "", ParameterDescriptor(
-            description="bag name under bag_dir ([A-Za-z0-9_.-]+; empty: run-<UTC time>); an "
-                        "existing bag is never overwritten", read_only=True))
+        params.declare(self, PARAMS)
         topics = list(self.get_parameter("topics").value)
         bad = [t for t in topics if not isinstance(t, str) or not t.startswith("/")]
         if not topics or bad:

@@ -8,6 +8,7 @@ caller's monotonic seconds.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,18 @@ from arl_planner.rl.policy import resolve_policy
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 
 LOG_REPEAT_S = 1.0
-"""A safe command's reason is logged when it changes, and a repeated one at most this often."""
+"""A safe command's reason is logged at most this often per cause (the reason without its
+values): a burst of garbage that alternates causes gives a few lines a second, not one a
+frame."""
+MAX_LOG_KINDS = 64
+"""Causes whose last log time is kept (all are forgotten beyond it)."""
+_VALUES = re.compile(r"\[[^\]]*\]|\([^)]*\)|'[^']*'|-?\d[\d.e+-]*|nan|inf")
+
+
+def _cause(reason: str) -> str:
+    """A reason without the values in it (numbers, quoted and bracketed parts): what stays
+    the same when one bad input repeats with other values."""
+    return _VALUES.sub("#", reason)[:160]
 
 
 @dataclass
@@ -153,7 +165,7 @@ class PlannerCore:
         self.frames = self.safe_commands = self.dropped = 0
         """Complete frames answered, safe commands among the answers, messages dropped."""
         self.last_reason = policy.refusal or ""
-        self._logged_at = -np.inf
+        self._logged_at: dict[str, float] = {}
         self._retrain_at = -np.inf
         self.restart(now)
 
@@ -189,9 +201,12 @@ class PlannerCore:
     def safe(self, reason: str, now: float, observation: np.ndarray | None = None) -> Command:
         """The safe command, counted, with whether ``reason`` is due in the log."""
         self.safe_commands += 1
-        log = reason != self.last_reason or now - self._logged_at > LOG_REPEAT_S
+        kind = _cause(reason)
+        log = now - self._logged_at.get(kind, -np.inf) > LOG_REPEAT_S
         if log:
-            self._logged_at = now
+            if len(self._logged_at) >= MAX_LOG_KINDS:
+                self._logged_at.clear()
+            self._logged_at[kind] = now
         self.last_reason = reason
         return Command(np.asarray(SAFE_COMMAND, dtype=np.float32), observation, reason, log)
 
@@ -204,15 +219,10 @@ class PlannerCore:
         """Join a step report with its observations into a transition for the learner.
 
         Raises:
-            ValueError: For a report that lacks a key or holds a bad value (it is counted as
-                dropped and loses its transition, nothing else).
+            ValueError: For a report that lacks a key or holds a bad value (it loses its
+                transition, nothing else; the node counts it with :meth:`drop`).
         """
-        try:
-            transition = self.collector.step(stamp_ns, values)
-        except ValueError as exc:
-            self.drop(f"dropped a step report: {exc}")
-            raise
-        self._learn(transition)
+        self._learn(self.collector.step(stamp_ns, values))
 
     def check_watchdog(self, now: float, timeout: float) -> tuple[int, Command] | None:
         """The stamp to answer and the safe command, once a stream falls silent for

@@ -23,6 +23,7 @@ from arl_planner.rl.adaptive import AdaptiveConfig, AdaptiveModule, TrainingRequ
 from arl_planner.rl.checkpoint import POLICY_FILE
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.ros import params, ros_io
+from arl_planner.ros.guard import CallbackGuard
 from arl_planner.ros.node_main import run_node
 from arl_planner.ros.params import Param
 
@@ -57,12 +58,12 @@ class Adapter(Node):
         self.decisions = self.create_publisher(DiagnosticArray,
                                                self.topics.adapter_decisions.name,
                                                qos["adapter_decisions"])
-        self.create_subscription(DiagnosticArray, self.topics.episode_outcome.name,
-                                 self._on_outcome, qos["episode_outcome"])
-        self.create_subscription(DiagnosticArray, self.topics.crash.name, self._on_crash,
-                                 qos["crash"])
-        self.create_subscription(DiagnosticArray, self.topics.planner_status.name,
-                                 self._on_planner_status, qos["planner_status"])
+        self.guard = CallbackGuard(self)
+        for key, callback in (("episode_outcome", self._on_outcome), ("crash", self._on_crash),
+                              ("planner_status", self._on_planner_status)):
+            name = self.topics.topics[key].name
+            self.create_subscription(DiagnosticArray, name, self.guard.wrap(name, callback),
+                                     qos[key])
         services = self.topics.services
         self.set_params = self.create_client(SetParameters,
                                              services["planner_set_parameters"].name)
@@ -87,20 +88,25 @@ class Adapter(Node):
         return float(json.loads(path.read_text(encoding="utf-8"))["train_avg_reward"])
 
     def _decide(self, stamp_ns: int, values: dict, message: str) -> None:
-        self.get_logger().info(f"{message}: {values}")
+        # Every decision is published; the log says each kind at most once a second, so that
+        # a burst of outcomes (garbage, or a flood of short episodes) cannot flood it.
+        self.guard.log(message, f"{message}: {values}", info=True)
         self.decisions.publish(ros_io.diagnostic_array("arl_adapter", values, stamp_ns,
                                                        message=message))
 
     def _on_crash(self, msg: DiagnosticArray) -> None:
+        values = ros_io.diagnostic_values(msg, "crash")
         self.crashes += 1
-        self.get_logger().info(f"crash event: {ros_io.diagnostic_values(msg)}")
+        self.guard.log("crash", f"crash event: {values}")
 
     def _on_planner_status(self, msg: DiagnosticArray) -> None:
-        self.planner_training = ros_io.diagnostic_values(msg).get("training_state") == "training"
+        values = ros_io.diagnostic_values(msg, "planner_status")
+        self.planner_training = values.get("training_state") == "training"
         self._next()
 
     def _on_outcome(self, msg: DiagnosticArray) -> None:
-        values = ros_io.diagnostic_values(msg)
+        # A stamp before 0 or a report over its size cap raises: the guard drops it.
+        values = ros_io.diagnostic_values(msg, "episode_outcome")
         stamp = ros_io.from_time(msg.header.stamp)
         try:
             requests = self.module.observe_episode(float(values["reward"]), values["outcome"],
@@ -111,6 +117,7 @@ class Adapter(Node):
         self._decide(stamp, {"episode": values.get("episode", ""), "outcome": values["outcome"],
                              "reward": values["reward"], "average": self.module.average,
                              "crashes_seen": self.crashes,
+                             "dropped_messages": sum(self.guard.dropped.values()),
                              "requests": ",".join(r.rule for r in requests) or "none",
                              "reasons": "; ".join(r.reason for r in requests)},
                      "retrain" if requests else "no retraining")

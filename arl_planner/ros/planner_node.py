@@ -32,6 +32,7 @@ from arl_planner.contract.observation import ObservationError, default_layout
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.rl.planner_core import Command, PlannerCore, load_driving_policy
 from arl_planner.ros import params, ros_io
+from arl_planner.ros.guard import CallbackGuard
 from arl_planner.ros.node_main import run_node
 from arl_planner.ros.params import Param
 
@@ -96,11 +97,16 @@ class Planner(LifecycleNode):
         self.failure = "see the log"
         """Why the last configure failed."""
         self._entities: list[Any] = []  # what on_configure creates and on_cleanup destroys
+        self.guard = CallbackGuard(self, on_drop=self._dropped)
         if self.get_parameter("autostart").value:
             for name, trigger in (("configure", self.trigger_configure),
                                   ("activate", self.trigger_activate)):
                 if trigger() != TransitionCallbackReturn.SUCCESS:
                     raise ConfigError(f"the {name} transition failed: {self.failure}")
+
+    def _dropped(self, reason: str) -> None:
+        if self.core is not None:
+            self.core.drop(reason)
 
     def _param(self, name: str) -> Any:
         return self.get_parameter(name).value
@@ -162,13 +168,15 @@ class Planner(LifecycleNode):
                                 < self._param("min_cmd_subscribers")):
             return
         qos = self._qos
+        wrap, topics = self.guard.wrap, self.topics.topics
         for key in FRAME_TOPICS:
             self._entities.append(self.create_subscription(
-                MSG_TYPES[key], self.topics.topics[key].name,
-                partial(self._on_part, key), qos[key],
-                raw=key in ros_io.WIRE_KEYS, **ros_io.HOT_PATH_SUB))
+                MSG_TYPES[key], topics[key].name, wrap(topics[key].name,
+                                                       partial(self._on_part, key)),
+                qos[key], raw=key in ros_io.WIRE_KEYS, **ros_io.HOT_PATH_SUB))
         self._entities.append(self.create_subscription(
-            DiagnosticArray, self.topics.episode_step.name, self._on_step, qos["episode_step"],
+            DiagnosticArray, self.topics.episode_step.name,
+            wrap(self.topics.episode_step.name, self._on_step), qos["episode_step"],
             **ros_io.HOT_PATH_SUB))
         self._subscribed = True
 
@@ -231,13 +239,11 @@ class Planner(LifecycleNode):
         if not self.active or core is None:
             return
         now = time.monotonic()
-        try:
-            stamp = ros_io.stamp_of(msg)
-        except ValueError as exc:  # no stamp: no frame to answer; the watchdog covers it
-            core.drop(f"dropped a malformed {key} message: {exc}")
-            self.get_logger().warning(core.last_reason, throttle_duration_sec=1.0)
-            return
-        parts = core.add_part(key, stamp, msg, now)
+        # A message without a valid stamp raises: the guard drops it (there is no frame to
+        # answer; the watchdog covers the stream). One over its size cap is kept as a refusal,
+        # so that its frame still completes and gets the safe command.
+        stamp = ros_io.stamp_of(msg, key)
+        parts = core.add_part(key, stamp, ros_io.admit(key, msg), now)
         if parts is None:
             return
         try:
@@ -257,11 +263,9 @@ class Planner(LifecycleNode):
     def _on_step(self, msg: DiagnosticArray) -> None:
         if not self.active or self.core is None:
             return
-        try:
-            self.core.step_report(ros_io.from_time(msg.header.stamp),
-                                  ros_io.diagnostic_values(msg))
-        except ValueError as exc:  # one bad report loses its transition, nothing else
-            self.get_logger().warning(f"dropped a step report: {exc}", throttle_duration_sec=1.0)
+        # A bad report raises: the guard drops it, and it loses its transition, nothing else.
+        self.core.step_report(ros_io.from_time(msg.header.stamp),
+                              ros_io.diagnostic_values(msg, "episode_step"))
 
     def _on_watchdog(self) -> None:
         self._subscribe_when_heard()

@@ -49,9 +49,6 @@ FUZZ = settings(
     derandomize=not os.environ.get("ARL_FUZZ_RANDOM"), deadline=None, database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                            HealthCheck.function_scoped_fixture, HealthCheck.large_base_example])
-UNGUARDED = settings(FUZZ, report_multiple_bugs=False)
-"""For the nodes whose callbacks still let a ValueError escape (see the xfail reasons): one
-failure reported, so that ``raises=ValueError`` matches it."""
 TOPICS = default_topics()
 NOT_FUZZED = ("/clock",)
 """Subscriptions whose callback is rclpy's own (see the module docstring)."""
@@ -316,18 +313,13 @@ def test_planner_answers_each_complete_frame_exactly_once(ros: InProcess) -> Non
     fuzz()
 
 
-@pytest.mark.xfail(raises=ValueError, strict=False, reason=(
-    "issue 12: Adapter._on_outcome raises ValueError for a stamp before 0 "
-    "(ros_io.from_time), and _on_outcome, _on_crash and _on_planner_status raise "
-    "MessageTooLarge (a ValueError) from ros_io.diagnostic_values for an oversized array; only "
-    "node_main's spin catches them. Remove this mark once the adapter's callbacks are guarded."))
 def test_adapter_callbacks_survive_anything(ros: InProcess) -> None:
     node = ros.node("arl_planner.ros.adapter_node", "Adapter")
     subs = fuzzed_subscriptions(node)
     keys = st.sampled_from(["episode", "outcome", "reward", "steps", "route_completion",
                             "training_state", "policy_version"])
 
-    @UNGUARDED
+    @FUZZ
     @given(st.data())
     def fuzz(data: st.DataObject) -> None:
         if data.draw(st.booleans(), label="report-like"):  # the keys the adapter reads
@@ -343,11 +335,6 @@ def test_adapter_callbacks_survive_anything(ros: InProcess) -> None:
     fuzz()
 
 
-@pytest.mark.xfail(raises=ValueError, strict=False, reason=(
-    "issue 12: SimBridge._on_cmd (lockstep, started) raises ValueError for a command stamped "
-    "before 0 (ros_io.from_time), and the bridge's own spin does not catch it: the bridge "
-    "exits (test_ros_stack: test_bridge_survives_a_command_stamped_before_zero). Remove this "
-    "mark once the bridge's callbacks are guarded."))
 def test_bridge_callbacks_survive_anything(ros: InProcess) -> None:
     node = ros.node("arl_sim_bridge.bridge_node", "SimBridge")
     # A stand-in planner: every frame topic and the step reports subscribed, /arl/cmd
@@ -362,7 +349,7 @@ def test_bridge_callbacks_survive_anything(ros: InProcess) -> None:
     ros.spin_until(lambda: frames, "the bridge's first lockstep frame")
     subs = fuzzed_subscriptions(node)
 
-    @UNGUARDED
+    @FUZZ
     @given(st.data())
     def fuzz(data: st.DataObject) -> None:
         sub = data.draw(st.sampled_from(subs), label="subscription")

@@ -327,7 +327,7 @@ def test_garbage_inputs_give_safe_commands_and_the_planner_survives(probe, child
                    {"previous_stamp_ns": "1", "reward": "abc", "terminated": "False"},
                    {"reward": "1.0"}):
         steps.publish(ros_io.diagnostic_array("episode_step", values, 4_600_000_000))
-    probe.wait_for(lambda: "dropped a step report" in children.log("planner")
+    probe.wait_for(lambda: "dropped a message on /arl/episode/step" in children.log("planner")
                    and "sec=-5" in children.log("planner"), "the planner to say why", 10)
     assert np.all(np.abs(send(5_000_000_000)) <= 1.0)
     assert planner.poll() is None, children.log("planner")
@@ -427,10 +427,7 @@ def test_a_burst_of_garbage_keeps_the_nodes_alive_and_their_logs_short(probe, ch
     assert planner.poll() is None, children.log("planner")
     assert adapter.poll() is None, children.log("adapter")
     rates = {n: _log_rate(children, n, lines[n], since) for n in lines}
-    if max(rates.values()) >= MAX_LOG_LINES_PER_S:
-        pytest.xfail(f"issue 12: logs flood under a burst of garbage: {rates} lines/s (the "
-                     "planner's safe-command log repeats a reason whenever another came "
-                     "between; the adapter logs every decision and dropped request)")
+    assert max(rates.values()) < MAX_LOG_LINES_PER_S, rates
 
 
 def _lockstep_peer(probe) -> tuple[list, object]:
@@ -470,14 +467,10 @@ def test_bridge_survives_garbage_commands(probe, children) -> None:
     assert bridge.poll() is None, children.log("bridge")
     assert _log_rate(children, "bridge", lines, since) < MAX_LOG_LINES_PER_S
     assert max(map(len, children.log("bridge").splitlines())) < 2000
-    assert "(100000 values) has 100000 values, expected 2" in children.log("bridge")
+    log = children.log("bridge")
+    assert "dropped a message on /arl/cmd" in log and "100000" in log, log[-2000:]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "issue 12: the bridge exits on a command stamped before 0: SimBridge._on_cmd calls "
-    "ros_io.from_time, which raises ValueError; the bridge's own spin (_spin_until_done) does "
-    "not catch callback exceptions, and run_node reports it as 'sim_bridge: cannot start' and "
-    "exits with 2. Remove this mark once the bridge's callbacks are guarded."))
 def test_bridge_survives_a_command_stamped_before_zero(probe, children) -> None:
     frames, cmd = _lockstep_peer(probe)
     bridge = children.start("bridge", BRIDGE, scenario="straight", cmd_timeout=5.0)

@@ -83,13 +83,14 @@ def test_a_malformed_frame_gets_the_safe_command_with_the_reason(trainable) -> N
     assert command.reason.startswith("malformed frame") and command.log
 
 
-def test_a_repeated_reason_is_logged_at_most_once_a_second() -> None:
+def test_each_cause_is_logged_at_most_once_a_second() -> None:
     core = _core(DrivingPolicy(refusal="r"))
-    assert core.safe("a", 10.0).log          # new
-    assert not core.safe("a", 10.5).log      # repeated soon
-    assert core.safe("b", 10.6).log          # another reason
-    assert core.safe("b", 10.6 + LOG_REPEAT_S + 0.01).log
-    assert core.safe_commands == 4
+    assert core.safe("malformed frame: x=1", 10.0).log     # new cause
+    assert not core.safe("malformed frame: x=2", 10.5).log  # same cause, other values, soon
+    assert core.safe("no policy", 10.6).log                 # another cause
+    assert not core.safe("malformed frame: x=3", 10.7).log  # alternating: still throttled
+    assert core.safe("malformed frame: x=4", 10.0 + LOG_REPEAT_S + 0.01).log
+    assert core.safe_commands == 5 and core.last_reason == "malformed frame: x=4"
 
 
 def test_watchdog_fires_once_per_silence_and_only_after_a_stream_began() -> None:
@@ -112,6 +113,7 @@ def test_step_reports_feed_the_learner_and_bad_ones_are_counted(trainable) -> No
     core = _core(trainable)
     with pytest.raises(ValueError, match="reward"):
         core.step_report(1, {"previous_stamp_ns": "0", "reward": "nan", "terminated": "False"})
+    core.drop("dropped a message on /arl/episode/step: reward 'nan'")  # what the node does
     assert core.dropped == 1 and "reward" in core.last_reason
     values, error = core.status("default")
     assert not error and values["dropped_messages"] == 1

@@ -5,14 +5,15 @@ from typing import Any
 
 import pytest
 
+from arl_planner.bag import recorder_node
 from arl_planner.contract.config import ConfigError
 from arl_planner.rl.adaptive import AdaptiveConfig
 from arl_planner.ros import adapter_node, params, planner_node
 from arl_planner.ros.params import Param
 from arl_sim_bridge import bridge_node
 
-NODES = {planner_node.NODE_NAME: planner_node.PARAMS, adapter_node.NODE_NAME: adapter_node.PARAMS,
-         bridge_node.NODE_NAME: bridge_node.PARAMS}
+NODES = {module.NODE_NAME: module.PARAMS
+         for module in (planner_node, adapter_node, bridge_node, recorder_node)}
 
 
 class _FakeNode:
