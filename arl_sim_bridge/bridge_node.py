@@ -174,7 +174,7 @@ class SimBridge(Node):
         self._publish_frame(self.sim.reset(), road=True)
 
     def _matched(self) -> bool:
-        # First messages are lost before discovery matches, so lockstep waits for both ends.
+        # First messages are lost before discovery matches, so both modes wait for both ends.
         frames = self.get_parameter("min_frame_subscribers").value
         return (self.count_publishers(self.topics.cmd.name) > 0
                 and all(self.pubs[k].get_subscription_count() >= frames for k in FRAME_TOPICS)
@@ -183,6 +183,12 @@ class SimBridge(Node):
 
     def _on_timer(self) -> None:
         if self.finished:
+            return
+        if not self.started:  # either mode starts once its listeners (a recorder too) match
+            if self._matched():
+                self.started = True
+                self.get_logger().info(f"matched; {self.mode} starts on {self.sim.scenario_name}")
+                self._publish_frame(self.sim.frame, road=True)
             return
         if self.mode == "realtime":
             latest = self._latest
@@ -195,17 +201,11 @@ class SimBridge(Node):
             self._advance(latest[0].axes if latest is not None and fresh
                           else SAFE_COMMAND.tolist())
             return
-        if not self.started:
-            if self._matched():
-                self.started = True
-                self.get_logger().info(f"matched; lockstep starts on {self.sim.scenario_name}")
-                self._publish_frame(self.sim.frame, road=True)
-            return
         if time.monotonic() - self._sent_at > self.get_parameter("cmd_timeout").value:
             self.timeouts += 1
             stamp = self.sim.frame.stamp_ns
             text = f"timeout waiting for command for stamp {stamp} ns; repeating the frame"
-            self.get_logger().warning(text)
+            self.guard.log("timeout", text)
             self._status(text, {"event": "timeout", "stamp_ns": stamp,
                                 "timeouts": self.timeouts})
             self._publish_frame(self.sim.frame)
