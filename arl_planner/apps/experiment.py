@@ -175,19 +175,45 @@ def _resume_state(out: Path) -> Path | None:
     return None
 
 
+def _fsync_tree(directory: Path) -> None:
+    # Every file, then every directory: the swap below must not publish unwritten data.
+    for path in sorted(directory.rglob("*"), key=lambda p: len(p.parts), reverse=True):
+        flags = os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0)
+        fd = os.open(path, flags)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def replace_directory(target: Path, write: Callable[[Path], object]) -> None:
+    """Write a directory beside ``target`` (``write(new)``), fsync it, then swap it in: a run
+    killed at any moment leaves one complete directory, ``target`` or, between the two
+    renames, ``target.old`` (which readers of resume state fall back to)."""
+    new, old = target.with_name(f"{target.name}.new"), target.with_name(f"{target.name}.old")
+    shutil.rmtree(new, ignore_errors=True)
+    write(new)
+    _fsync_tree(new)
+    if target.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(target, old)
+    os.replace(new, target)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 def _save_resume_state(out: Path, agent: TD3, buffer: ReplayBuffer, state: dict,
                        metadata: dict) -> None:
-    # Written beside, then swapped in: a run killed at any moment leaves one complete state.
-    new, current, old = (out / f"{RESUME_DIR}{s}" for s in (".new", "", ".old"))
-    shutil.rmtree(new, ignore_errors=True)
-    agent.save(new / "agent", metadata=metadata)
-    buffer.save(new / "buffer.safetensors")
-    (new / "state.json").write_text(json.dumps(state))
-    if current.exists():
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(current, old)
-    os.replace(new, current)
-    shutil.rmtree(old, ignore_errors=True)
+    def write(new: Path) -> None:
+        agent.save(new / "agent", metadata=metadata)
+        buffer.save(new / "buffer.safetensors")
+        (new / "state.json").write_text(json.dumps(state))
+
+    replace_directory(out / RESUME_DIR, write)
 
 
 def _load_resume_state(directory: Path, model: ModelConfig,
@@ -283,7 +309,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
         return {**metadata, "train_avg_reward": average, "steps_trained": done_before + steps}
 
     def save(name: str, steps: int) -> None:
-        agent.save(out / name, metadata=policy_metadata(steps))
+        replace_directory(out / name, lambda new: agent.save(new, metadata=policy_metadata(steps)))
 
     def on_evaluation(evaluation: Evaluation) -> None:
         log.evaluation(evaluation.total_steps, evaluation.avg_reward, evaluation.avg_steps)

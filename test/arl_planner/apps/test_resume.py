@@ -159,3 +159,26 @@ def test_arl_train_killed_and_started_again_ends_where_one_run_ends(tmp_path):
     done = _train(tmp_path / "killed", model)
     assert done.wait(timeout=120) == 0
     assert json.loads((tmp_path / "killed" / "summary.json").read_text()) == summaries[1]
+
+
+def test_a_checkpoint_directory_is_replaced_whole_or_not_at_all(tmp_path):
+    from arl_planner.apps.experiment import replace_directory
+
+    target = tmp_path / "best"
+
+    def write(text):
+        def into(new):
+            new.mkdir()
+            (new / "a").write_text(text)
+            if text == "boom":
+                raise OSError("disk full")
+            (new / "b").write_text(text)
+        return into
+
+    replace_directory(target, write("one"))
+    with pytest.raises(OSError, match="disk full"):
+        replace_directory(target, write("boom"))  # killed half-way: the old one stays
+    assert (target / "a").read_text() == (target / "b").read_text() == "one"
+    replace_directory(target, write("two"))
+    assert (target / "b").read_text() == "two"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["best"]  # no .new or .old left
