@@ -116,20 +116,47 @@ class EpisodeBuilder:
 
     def __init__(self) -> None:
         self._steps: dict[int, dict[int, tuple[float, float]]] = {}
+        """Step reports of the episodes not yet complete (a finished one is summarised into
+        its record and its steps dropped, so memory does not grow with the run's length)."""
         self._outcomes: dict[int, dict[str, str]] = {}
+        self._records: dict[int, EpisodeRecord] = {}
         self.dt: float | None = None
         """Control period [s], from the stamps of the step reports."""
 
     def step(self, values: dict[str, str], stamp_ns: int) -> None:
         """One ``/arl/episode/step`` report, stamped ``stamp_ns``."""
-        self._steps.setdefault(int(values["episode"]), {})[int(values["step"])] = (
+        episode = int(values["episode"])
+        if episode in self._records:
+            return  # a repeated report of a finished episode
+        self._steps.setdefault(episode, {})[int(values["step"])] = (
             float(values["steering"]), float(values["speed"]))
         if self.dt is None:
             self.dt = (stamp_ns - int(values["previous_stamp_ns"])) / 1e9
+        self._finish(episode)
 
     def outcome(self, values: dict[str, str]) -> None:
         """One ``/arl/episode/outcome`` report."""
-        self._outcomes[int(values["episode"])] = values
+        episode = int(values["episode"])
+        self._outcomes[episode] = values
+        self._finish(episode)
+
+    def _finish(self, episode: int, *, strict: bool = False) -> None:
+        values = self._outcomes.get(episode)
+        if values is None:
+            return
+        steps = self._steps.get(episode, {})
+        expected = int(values["steps"])
+        if sorted(steps) != list(range(1, expected + 1)):
+            if strict:
+                raise ValueError(f"episode {episode} ended after {expected} steps but "
+                                 f"{len(steps)} of its step reports are here; messages were "
+                                 "lost")
+            return
+        steering, speed = zip(*(steps[i] for i in range(1, expected + 1)), strict=True)
+        self._records[episode] = EpisodeRecord(
+            values["outcome"], float(values["reward"]), float(values["route_completion"]),
+            np.array(steering), np.array(speed), map_seed=int(values["map_seed"]))
+        del self._steps[episode]
 
     def records(self) -> list[EpisodeRecord]:
         """The records of the episodes that have an outcome, in episode order.
@@ -137,27 +164,16 @@ class EpisodeBuilder:
         Raises:
             ValueError: If an episode's step reports are incomplete (messages were lost).
         """
-        records = []
-        for episode, values in sorted(self._outcomes.items()):
-            steps = self._steps.get(episode, {})
-            expected = int(values["steps"])
-            if sorted(steps) != list(range(1, expected + 1)):
-                raise ValueError(f"episode {episode} ended after {expected} steps but "
-                                 f"{len(steps)} of its step reports are here; messages were "
-                                 "lost")
-            steering, speed = zip(*(steps[i] for i in range(1, expected + 1)), strict=True)
-            records.append(EpisodeRecord(values["outcome"], float(values["reward"]),
-                                         float(values["route_completion"]),
-                                         np.array(steering), np.array(speed),
-                                         map_seed=int(values["map_seed"])))
-        return records
+        for episode in sorted(set(self._outcomes) - set(self._records)):
+            self._finish(episode, strict=True)
+        return [self._records[episode] for episode in sorted(self._outcomes)]
 
     @property
     def complete(self) -> bool:
         """Whether every episode with an outcome has all its step reports (they travel on
         another topic, so the last one may arrive after the outcome)."""
-        return all(len(self._steps.get(episode, {})) >= int(values["steps"])
-                   for episode, values in self._outcomes.items())
+        return all(episode in self._records or len(self._steps.get(episode, {}))
+                   >= int(values["steps"]) for episode, values in self._outcomes.items())
 
     @property
     def finished(self) -> list[int]:
@@ -167,4 +183,4 @@ class EpisodeBuilder:
     @property
     def incomplete(self) -> list[int]:
         """Episodes with step reports but no outcome (a run cut short)."""
-        return sorted(set(self._steps) - set(self._outcomes))
+        return sorted(set(self._steps) - set(self._outcomes))  # finished ones are dropped

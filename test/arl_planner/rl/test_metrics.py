@@ -92,3 +92,23 @@ def test_rolling_success():
     assert rolling_success([], 3).shape == (0,)
     with pytest.raises(ValueError, match="window must be positive, got 0"):
         rolling_success(outcomes, 0)
+
+
+def test_the_builder_keeps_no_steps_of_finished_episodes() -> None:
+    from arl_planner.rl.metrics import EpisodeBuilder
+
+    builder = EpisodeBuilder()
+    for episode in range(50):
+        outcome = {"episode": str(episode), "outcome": "success", "reward": "1.0",
+                   "route_completion": "1.0", "steps": "20", "map_seed": str(episode)}
+        if episode % 2:
+            builder.outcome(outcome)  # the outcome may come before its last step reports
+        for step in range(1, 21):
+            builder.step({"episode": str(episode), "step": str(step), "steering": "0.1",
+                          "speed": "5.0", "previous_stamp_ns": "0"}, 100_000_000)
+        if not episode % 2:
+            builder.outcome(outcome)
+        assert not builder._steps, episode  # summarised into its record as it finished
+    records = builder.records()
+    assert [r.map_seed for r in records] == list(range(50)) and all(r.steps == 20 for r in records)
+    assert builder.complete and builder.incomplete == []
