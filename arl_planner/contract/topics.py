@@ -3,10 +3,19 @@ name (with the sensors' mounting), loaded from ``msg_configs/topics.yaml``.
 
 Pure data (no rclpy): the nodes turn a :class:`QosSpec` into an rclpy profile with
 :func:`arl_planner.ros.ros_io.qos_profile`.
+
+Namespaces: the names in topics.yaml are those of a stack in the root namespace. A stack in a
+namespace (``--ros-args -r __ns:=/car1``, ``arl stack --namespace car1``) uses every name under
+it, ``/car1/arl/ego/odom``, ``/car1/clock``, ``/car1/tf``, ``/car1/sim_bridge/reset``: every
+node and tool turns a contract name into the name it uses with :func:`namespaced`, the one
+place a namespace is applied. With no namespace the names are exactly topics.yaml's.
 """
 
 from __future__ import annotations
 
+import re
+from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -156,3 +165,77 @@ def default_topics() -> Topics:
     """The stack's topics from ``msg_configs/topics.yaml`` (cached)."""
     path = config_dir() / "topics.yaml"
     return parse_topics(load_yaml(path), str(path))
+
+
+# --- namespaces ----------------------------------------------------------------------------
+
+_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+"""One token of a ROS namespace (rmw: alphanumerics and underscores, not starting with a
+digit)."""
+
+
+def check_namespace(namespace: str) -> str:
+    """The absolute form of a ROS namespace: ``car1`` and ``/car1/`` give ``/car1``,
+    ``fleet/car1`` gives ``/fleet/car1``; the root namespace (``""`` or ``/``) gives ``""``.
+
+    Raises:
+        ValueError: For a namespace that is not a valid ROS namespace, naming the bad part.
+    """
+    text = namespace.strip()
+    tokens = text.strip("/").split("/") if text.strip("/") else []
+    bad = [t for t in tokens if not _TOKEN.fullmatch(t)]
+    if bad or "//" in text:
+        raise ValueError(f"namespace {namespace!r} is not a ROS namespace: expected tokens of "
+                         f"letters, digits and underscores, not starting with a digit, "
+                         f"separated by single '/'; bad {bad or ['//']!r}")
+    return "".join(f"/{t}" for t in tokens)
+
+
+def namespaced(name: str, namespace: str = "") -> str:
+    """The name a stack in ``namespace`` uses for the contract's ``name`` (a topic or service
+    name of topics.yaml, ``/tf``, ``/tf_static``...): ``/arl/cmd`` in ``car1`` is
+    ``/car1/arl/cmd``. In the root namespace (``""``, ``/``: what ``Node.get_namespace()``
+    gives by default) the name is returned unchanged.
+
+    Raises:
+        ValueError: If ``name`` is not absolute or ``namespace`` is not a ROS namespace.
+    """
+    if not name.startswith("/"):
+        raise ValueError(f"name {name!r} is not absolute, expected a leading '/'")
+    return check_namespace(namespace) + name
+
+
+def relative_to(name: str, namespace: str) -> str:
+    """The contract name of ``name`` in ``namespace`` (the inverse of :func:`namespaced`);
+    a name outside ``namespace`` is returned as it is."""
+    prefix = check_namespace(namespace)
+    return name[len(prefix):] if prefix and name.startswith(prefix + "/") else name
+
+
+def namespace_of(name: str, extra: Iterable[str] = ("/tf", "/tf_static")) -> str | None:
+    """The namespace under which ``name`` is a stack topic (topics.yaml's, or ``extra``):
+    ``/car1`` for ``/car1/arl/ego/odom``, ``""`` for ``/arl/ego/odom``; None for a name that
+    is no stack topic under any namespace (``/rosout``)."""
+    for known in (*(spec.name for spec in default_topics().topics.values()), *extra):
+        prefix = name[:-len(known)] if name.endswith(known) else None
+        if prefix is not None and (not prefix or _is_namespace(prefix)):
+            return prefix
+    return None
+
+
+def recorded_namespace(names: Iterable[str], extra: Iterable[str] = ("/tf", "/tf_static")
+                       ) -> str:
+    """The namespace a recording's (or a graph's) stack topics lie under: the one that holds
+    the most of ``names`` (:func:`namespace_of`); ``""`` when the plain names are there, or
+    none at all."""
+    found = Counter(ns for name in names if (ns := namespace_of(name, extra)) is not None)
+    if not found or found[""] >= max(found.values()):
+        return ""
+    return found.most_common(1)[0][0]
+
+
+def _is_namespace(prefix: str) -> bool:
+    try:
+        return check_namespace(prefix) == prefix != ""
+    except ValueError:
+        return False

@@ -59,19 +59,28 @@ class Param:
         return descriptor
 
 
+def node_key(node_name: str) -> str:
+    """The key of ``node_name``'s section in its parameter file: ``/**/<node_name>``, which rcl
+    applies to the node in any namespace (a plain ``<node_name>`` key matches only the node in
+    the root namespace, so a namespaced planner would lose ``use_sim_time``)."""
+    return f"/**/{node_name}"
+
+
 def defaults(node_name: str) -> dict[str, Any]:
     """The defaults of ``node_name``'s parameters, from ``msg_configs/params/<node_name>.yaml``
-    (the parameters rclpy declares itself left out).
+    (the parameters rclpy declares itself left out), under :func:`node_key` (or the plain node
+    name).
 
     Raises:
-        ConfigError: For a missing file, or one without ``<node_name>: ros__parameters:``.
+        ConfigError: For a missing file, or one without ``/**/<node_name>: ros__parameters:``.
     """
     path = config_dir() / "params" / f"{node_name}.yaml"
-    values = load_yaml(path).get(node_name, {})
+    data = load_yaml(path)
+    values = data.get(node_key(node_name), data.get(node_name, {}))
     values = values.get("ros__parameters") if isinstance(values, dict) else None
     if not isinstance(values, dict):
-        raise ConfigError(f"{path}: expected '{node_name}: ros__parameters:' with a mapping "
-                          "of parameter defaults")
+        raise ConfigError(f"{path}: expected '{node_key(node_name)}: ros__parameters:' with a "
+                          "mapping of parameter defaults")
     return {name: value for name, value in values.items() if name not in SET_BY_ROS}
 
 

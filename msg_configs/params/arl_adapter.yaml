@@ -1,6 +1,6 @@
 # Parameters of the arl_adapter node (arl_planner/ros/adapter_node.py); adaptive.* are the
 # AdaptiveModule's rule settings (arl_planner/rl/adaptive.py documents each).
-arl_adapter:
+/**/arl_adapter:
   ros__parameters:
     use_sim_time: true
     policy: default           # its policy.json train_avg_reward is the threshold ...

@@ -1,5 +1,5 @@
 # Parameters of the arl_foxglove node (arl_planner/ros/foxglove_node.py): the live Foxglove view.
-arl_foxglove:
+/**/arl_foxglove:
   ros__parameters:
     port: 8765            # ws://host:port; 0: any free port (logged)
     host: 127.0.0.1       # any other address also needs allow_remote: true

@@ -1,6 +1,6 @@
 # Parameters of the arl_planner node: the one source of their defaults (arl_planner/ros/
 # planner_node.py PARAMS says what each means and its range; `ros2 param describe` shows it).
-arl_planner:
+/**/arl_planner:
   ros__parameters:
     use_sim_time: true
     policy: default           # checkpoint directory, or a shipped name: default, m1 ... m4 (arl_planner/policies/)

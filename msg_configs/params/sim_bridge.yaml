@@ -1,5 +1,5 @@
 # Parameters of the sim_bridge node (arl_sim_bridge/bridge_node.py declares and documents them).
-sim_bridge:
+/**/sim_bridge:
   ros__parameters:
     scenario: s1          # a name in msg_configs/scenarios or a YAML path
     seed: 0               # seed of the first episode; later episodes continue its generator

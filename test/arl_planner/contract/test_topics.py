@@ -5,7 +5,16 @@ import copy
 import pytest
 
 from arl_planner.contract.config import ConfigError, config_dir, load_yaml
-from arl_planner.contract.topics import QosSpec, TopicSpec, default_topics, parse_topics
+from arl_planner.contract.topics import (
+    QosSpec,
+    TopicSpec,
+    check_namespace,
+    default_topics,
+    namespaced,
+    parse_topics,
+    recorded_namespace,
+    relative_to,
+)
 
 RAW = load_yaml(config_dir() / "topics.yaml")
 
@@ -48,3 +57,45 @@ def test_a_spec_built_in_code_is_validated_too():
         QosSpec("sure", "volatile", "keep_last", 1)
     assert QosSpec.from_policy_names("BEST_EFFORT", "SYSTEM_DEFAULT", "KEEP_ALL", 0) == QosSpec(
         "best_effort", "volatile", "keep_all", 1)
+
+
+# --- namespaces ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize(("given", "expected"), [
+    ("", ""), ("/", ""), ("car1", "/car1"), ("/car1", "/car1"), ("/car1/", "/car1"),
+    ("fleet/car_2", "/fleet/car_2"), (" car1 ", "/car1")])
+def test_namespaces_are_made_absolute(given: str, expected: str) -> None:
+    assert check_namespace(given) == expected
+
+
+@pytest.mark.parametrize("bad", ["1car", "car-1", "a//b", "car 1", "~car", "car.1"])
+def test_a_namespace_that_ros_refuses_is_refused_here(bad: str) -> None:
+    with pytest.raises(ValueError, match="not a ROS namespace"):
+        check_namespace(bad)
+
+
+def test_without_a_namespace_every_name_is_topics_yamls() -> None:
+    topics = default_topics()
+    names = [s.name for s in (*topics.topics.values(), *topics.services.values())]
+    for ns in ("", "/"):  # what a CLI default and Node.get_namespace() give
+        assert [namespaced(n, ns) for n in names] == names
+
+
+def test_a_namespace_prefixes_every_name_and_comes_off_again() -> None:
+    assert namespaced("/arl/cmd", "car1") == "/car1/arl/cmd"
+    assert namespaced("/clock", "/fleet/car1") == "/fleet/car1/clock"
+    assert namespaced("/arl_planner/retrain", "car1") == "/car1/arl_planner/retrain"
+    assert relative_to("/car1/arl/cmd", "/car1") == "/arl/cmd"
+    assert relative_to("/car10/arl/cmd", "/car1") == "/car10/arl/cmd"  # another namespace
+    assert relative_to("/arl/cmd", "") == "/arl/cmd"
+    with pytest.raises(ValueError, match="not absolute"):
+        namespaced("arl/cmd", "car1")
+
+
+def test_the_namespace_of_a_recording_is_found_from_its_topic_names() -> None:
+    root = [s.name for s in default_topics().topics.values()] + ["/tf", "/tf_static"]
+    assert recorded_namespace(root) == ""
+    assert recorded_namespace([namespaced(n, "car2") for n in root]) == "/car2"
+    assert recorded_namespace(["/fleet/car1/arl/ego/odom", "/fleet/car1/tf"]) == "/fleet/car1"
+    assert recorded_namespace(["/rosout", "/other"]) == ""
+    assert recorded_namespace(["/car1/arl/ego/odom", "/arl/ego/odom"]) == ""  # the plain ones

@@ -62,3 +62,13 @@ def test_a_range_needs_both_ends_and_a_number() -> None:
         Param("x", 0, 1).descriptor("text")
     assert Param("x", 0, 1).descriptor(0.5).floating_point_range[0].to_value == 1.0
     assert Param("x", 0, 9).descriptor(3).integer_range[0].to_value == 9
+
+
+@pytest.mark.parametrize("name", [*sorted(NODES), "arl_foxglove"])
+def test_each_file_applies_to_its_node_in_any_namespace(name: str) -> None:
+    # rcl matches a plain "<node>" key only to the node in the root namespace: a planner in
+    # /car1 would lose use_sim_time and every value of the file.
+    from arl_planner.contract.config import config_dir, load_yaml
+
+    assert list(load_yaml(config_dir() / "params" / f"{name}.yaml")) == [f"/**/{name}"]
+    assert params.node_key(name) == f"/**/{name}"
