@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger
 
 from arl_planner.contract.config import ConfigError
 from arl_planner.contract.frame import Frame
-from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.contract.topics import FRAME_TOPICS, default_topics, namespaced
 from arl_planner.ros import params, ros_io
 from arl_planner.ros.guard import CallbackGuard
 from arl_planner.ros.node_main import run_node
@@ -77,23 +77,28 @@ class SimBridge(Node):
         self.mode = param("mode").value
         self.sim = Stepper(param("scenario").value, param("seed").value)
         self.topics = default_topics()
+        ns = self.get_namespace()
+        self.names = {key: namespaced(spec.name, ns) for key, spec in self.topics.topics.items()}
+        """Every topic's name under this node's namespace (topics.yaml's in the root one)."""
         # Deep writer histories: in lockstep a recorder that stalls for a moment falls behind
         # by more than a topic's depth of frames, which keep_last would overwrite.
-        self.pubs = {key: self.create_publisher(ros_io.message_type(spec.type), spec.name,
+        self.pubs = {key: self.create_publisher(ros_io.message_type(spec.type), self.names[key],
                                                 ros_io.writer_profile(spec.qos),
                                                 **ros_io.HOT_PATH_PUB)
                      for key, spec in self.topics.topics.items()
                      if key not in NOT_PUBLISHED}
         # /tf (map -> base_link per frame) and /tf_static (the sensors) where tf2_msgs imports
         # (a full ROS install); without it the recorder writes the same messages to the bag.
-        self.tf_pubs = {topic: self.create_publisher(ros_io.message_type(TF_TYPE), topic,
+        self.tf_pubs = {topic: self.create_publisher(ros_io.message_type(TF_TYPE),
+                                                     namespaced(topic, ns),
                                                      ros_io.writer_profile(qos))
                         for topic, qos in TF_QOS.items()} if tf2_importable() else {}
         if self.tf_pubs:
             self.tf_pubs[TF_STATIC].publish(static_transforms())
         cmd = self.topics.cmd
         self.guard = CallbackGuard(self)
-        self.create_subscription(Joy, cmd.name, self.guard.wrap(cmd.name, self._on_cmd),
+        self.create_subscription(Joy, self.names["cmd"],
+                                 self.guard.wrap(self.names["cmd"], self._on_cmd),
                                  ros_io.qos_profile(cmd.qos), **ros_io.HOT_PATH_SUB)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.finished = False
@@ -176,7 +181,7 @@ class SimBridge(Node):
     def _matched(self) -> bool:
         # First messages are lost before discovery matches, so both modes wait for both ends.
         frames = self.get_parameter("min_frame_subscribers").value
-        return (self.count_publishers(self.topics.cmd.name) > 0
+        return (self.count_publishers(self.names["cmd"]) > 0
                 and all(self.pubs[k].get_subscription_count() >= frames for k in FRAME_TOPICS)
                 and self.pubs["episode_step"].get_subscription_count()
                 >= self.get_parameter("min_step_subscribers").value)

@@ -35,7 +35,7 @@ from rclpy.serialization import deserialize_message
 
 from arl_planner.bag.bag import BagWriteError, BagWriter, check_run_name, default_run_name
 from arl_planner.bag.metadata import RunMetadata
-from arl_planner.contract.topics import QosSpec, default_topics
+from arl_planner.contract.topics import QosSpec, default_topics, namespaced
 from arl_planner.ros import params, ros_io
 from arl_planner.ros.node_main import run_node
 from arl_planner.ros.params import Param
@@ -51,7 +51,8 @@ from arl_planner.ros.transforms import (
 
 NODE_NAME = "arl_recorder"
 PARAMS = {
-    "topics": Param("topics to record (default: every topic of msg_configs/topics.yaml)",
+    "topics": Param("topics to record, by their names in topics.yaml (under the node's "
+                    "namespace, as every name; default: every topic of topics.yaml)",
                     read_only=True,
                     computed=lambda: [spec.name for spec in default_topics().topics.values()]),
     "bag_dir": Param("directory of the bags", read_only=True),
@@ -81,36 +82,44 @@ class Recorder(Node):
         self.write_failure: str | None = None
         """Why recording stopped (the disk is full); None while it goes on."""
         known = default_topics()
-        self._known = {spec.name: spec for spec in known.topics.values()}
+        ns = self.get_namespace()
+        self._known = {namespaced(spec.name, ns): spec for spec in known.topics.values()}
+        self._tf_qos = {namespaced(topic, ns): qos for topic, qos in TF_QOS.items()}
+        """/tf and /tf_static under this node's namespace, with their QoS."""
+        self._tf, self._tf_static = namespaced(TF, ns), namespaced(TF_STATIC, ns)
         params.declare(self, PARAMS)
         topics = list(self.get_parameter("topics").value)
         bad = [t for t in topics if not isinstance(t, str) or not t.startswith("/")]
         if not topics or bad:
             raise ValueError(f"parameter topics={topics!r}: expected a non-empty list of "
                              f"absolute topic names; bad entries {bad!r}")
+        topics = [namespaced(t, ns) for t in topics]
         run = check_run_name(self.get_parameter("run").value or default_run_name())
         self.run_metadata = RunMetadata("arl_recorder")
         self.derive_tf = not tf2_importable()
         """Write /tf and /tf_static here (no tf2_msgs), rather than record the bridge's."""
-        odom = known.odom.name
+        self._odom = namespaced(known.odom.name, ns)
+        self._outcome = namespaced(known.episode_outcome.name, ns)
+        self._status = namespaced(known.planner_status.name, ns)
+        tf_qos = self._tf_qos
         if self.derive_tf:  # never recorded from ROS as well: each transform once
-            topics = [t for t in topics if t not in TF_QOS]
+            topics = [t for t in topics if t not in tf_qos]
         else:
-            topics += [t for t in TF_QOS if t not in topics]
+            topics += [t for t in tf_qos if t not in topics]
         self.bag = BagWriter(Path(self.get_parameter("bag_dir").value) / run)
-        self._pending = [t for t in topics if t not in self._known and t not in TF_QOS]
+        self._pending = [t for t in topics if t not in self._known and t not in tf_qos]
         try:
-            if self.derive_tf and odom in topics:
-                for topic, qos in TF_QOS.items():
+            if self.derive_tf and self._odom in topics:
+                for topic, qos in tf_qos.items():
                     self.bag.add_topic(topic, TF_TYPE, [qos])
-                self.bag.write(TF_STATIC, self.get_clock().now().nanoseconds,
+                self.bag.write(self._tf_static, self.get_clock().now().nanoseconds,
                                static_transforms())
             for topic in topics:
                 if topic in self._known:
                     spec = self._known[topic]
                     self._subscribe(topic, spec.type, spec.qos)
-                elif topic in TF_QOS:  # the bridge's, over ROS
-                    self._subscribe(topic, TF_TYPE, TF_QOS[topic])
+                elif topic in tf_qos:  # the bridge's, over ROS
+                    self._subscribe(topic, TF_TYPE, tf_qos[topic])
         except ValueError:  # the bag holds nothing yet: close it, the error says why
             self.destroy_node()
             raise
@@ -144,8 +153,8 @@ class Recorder(Node):
         """What else a message of ``topic`` gives, after it is written: the ``/tf`` of an
         odometry message (without tf2_msgs), the metadata of an outcome or a planner status."""
         assert self.bag is not None
-        write, known, logger = self.bag.write, default_topics(), self.get_logger()
-        if topic == known.odom.name and self.derive_tf:
+        write, logger, tf_topic = self.bag.write, self.get_logger(), self._tf
+        if topic == self._odom and self.derive_tf:
             def transform(now: int, raw: bytes) -> None:
                 try:
                     tf = tf_from_odometry(raw)
@@ -153,9 +162,9 @@ class Recorder(Node):
                     logger.warning(f"no /tf for an odometry message: {exc}",
                                    throttle_duration_sec=5.0)
                     return
-                write(TF, now, tf)
+                write(tf_topic, now, tf)
             return transform
-        if topic not in (known.episode_outcome.name, known.planner_status.name):
+        if topic not in (self._outcome, self._status):
             return None
 
         def note(_now: int, raw: bytes) -> None:
@@ -166,7 +175,7 @@ class Recorder(Node):
                 logger.warning(f"{topic}: a message left out of the metadata: {exc}",
                                throttle_duration_sec=5.0)
                 return
-            if topic == known.episode_outcome.name:
+            if topic == self._outcome:
                 self.run_metadata.outcome(values)
             else:
                 self.run_metadata.planner_status(values, ros_io.from_time(msg.header.stamp))

@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
-from arl_planner.contract.topics import default_topics
+from arl_planner.contract.topics import default_topics, namespaced
 from arl_planner.rl.adaptive import AdaptiveConfig, AdaptiveModule, TrainingRequest
 from arl_planner.rl.checkpoint import POLICY_FILE
 from arl_planner.rl.policy import resolve_policy
@@ -54,20 +54,21 @@ class Adapter(Node):
                                    for f in dataclasses.fields(AdaptiveConfig)})
         self.module = AdaptiveModule(self._threshold(), config)
         self.topics = default_topics()
+        ns = self.get_namespace()
         qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
-        self.decisions = self.create_publisher(DiagnosticArray,
-                                               self.topics.adapter_decisions.name,
-                                               qos["adapter_decisions"])
+        self.decisions = self.create_publisher(
+            DiagnosticArray, namespaced(self.topics.adapter_decisions.name, ns),
+            qos["adapter_decisions"])
         self.guard = CallbackGuard(self)
         for key, callback in (("episode_outcome", self._on_outcome), ("crash", self._on_crash),
                               ("planner_status", self._on_planner_status)):
-            name = self.topics.topics[key].name
+            name = namespaced(self.topics.topics[key].name, ns)
             self.create_subscription(DiagnosticArray, name, self.guard.wrap(name, callback),
                                      qos[key])
         services = self.topics.services
-        self.set_params = self.create_client(SetParameters,
-                                             services["planner_set_parameters"].name)
-        self.retrain = self.create_client(Trigger, services["retrain"].name)
+        self.set_params = self.create_client(
+            SetParameters, namespaced(services["planner_set_parameters"].name, ns))
+        self.retrain = self.create_client(Trigger, namespaced(services["retrain"].name, ns))
         self.queue: deque[tuple[int, TrainingRequest]] = deque()
         self.busy = False
         self.planner_training = False  # a request waits for the planner's running session

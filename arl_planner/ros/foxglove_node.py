@@ -24,6 +24,14 @@ refused: use ``arl retrain --updates`` or ``ros2 param set``), and its ``~/retra
 callable as a Foxglove service (``std_srvs/srv/Trigger``, CDR).
 
 The server binds to localhost; any other address needs ``allow_remote:=true`` as well.
+
+In a namespace (``-r __ns:=/car1``) the node serves that one stack: it subscribes to the names
+under it (``/car1/arl/ego/odom``, ``/car1/tf``...; :func:`~arl_planner.contract.topics.
+namespaced`) and calls ``/car1/arl_planner/...``, while its channels, parameter names and
+service keep the contract's names (``/arl/ego/odom``, ``/arl_planner.<name>``,
+``/arl_planner/retrain``), so the shipped layout shows any car; ``arl stack --stacks N
+--foxglove PORT`` serves car ``i`` on ``PORT + i - 1``. Topics of other namespaces are never
+served.
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ from rclpy.subscription import Subscription
 from rosbags.typesys import Stores, get_typestore
 from std_srvs.srv import Trigger
 
-from arl_planner.contract.topics import QosSpec, default_topics
+from arl_planner.contract.topics import QosSpec, default_topics, namespaced, relative_to
 from arl_planner.ros import params, ros_io
 from arl_planner.ros.node_main import run_node
 from arl_planner.ros.params import Param
@@ -165,9 +173,12 @@ class FoxgloveBridge(Node):
         self._requests: queue.SimpleQueue[tuple[str, int]] = queue.SimpleQueue()
         # A timer, not a guard condition: the events executor has no guard conditions.
         self.create_timer(REQUEST_PERIOD, self._apply_requests)
-        self.get_params = self.create_client(GetParameters, f"{self.planner}/get_parameters")
-        self.list_params = self.create_client(ListParameters, f"{self.planner}/list_parameters")
-        self.retrain = self.create_client(Trigger, self.topics.services["retrain"].name)
+        self.namespace = self.get_namespace()
+        planner = namespaced(self.planner, self.namespace)
+        self.get_params = self.create_client(GetParameters, f"{planner}/get_parameters")
+        self.list_params = self.create_client(ListParameters, f"{planner}/list_parameters")
+        self.retrain = self.create_client(
+            Trigger, namespaced(self.topics.services["retrain"].name, self.namespace))
         for topic in value("topics").value:
             self._advertise_known(str(topic))
         self.server = foxglove.start_server(
@@ -206,14 +217,21 @@ class FoxgloveBridge(Node):
             message_encoding="cdr", context=self.fox)
         self.channels[topic] = (channel, msgtype, qos)
 
+    def _contract_name(self, ros_name: str) -> str | None:
+        """The channel of a topic on the graph: its name relative to this node's namespace
+        (None for a topic outside it, another stack's)."""
+        topic = relative_to(ros_name, self.namespace)
+        return topic if namespaced(topic, self.namespace) == ros_name else None
+
     def _discover(self) -> None:
-        for topic, types in self.get_topic_names_and_types():
-            if topic in self.channels or not types:
+        for ros_name, types in self.get_topic_names_and_types():
+            topic = self._contract_name(ros_name)
+            if topic is None or topic in self.channels or not types:
                 continue
             if not (topic.startswith(DISCOVER_PREFIX) or topic in self._pending
                     or (topic in TF_QOS and not self.derive_tf)):
                 continue
-            publishers = self.get_publishers_info_by_topic(topic)
+            publishers = self.get_publishers_info_by_topic(ros_name)
             qos = (ros_io.qos_spec(publishers[0].qos_profile) if publishers
                    else self.known.get(topic, (None, TF_QOS[TF]))[1])
             self._pending.discard(topic)
@@ -266,7 +284,8 @@ class FoxgloveBridge(Node):
         profile = ros_io.qos_profile(qos if qos.durability == "transient_local" else QosSpec(
             reliability="best_effort", durability="volatile", history="keep_last",
             depth=qos.depth))
-        return self.create_subscription(ros_io.message_type(msgtype), topic, on_message,
+        return self.create_subscription(ros_io.message_type(msgtype),
+                                        namespaced(topic, self.namespace), on_message,
                                         profile, raw=True, **ros_io.HOT_PATH_SUB)
 
     # Parameters and the service ------------------------------------------------------------

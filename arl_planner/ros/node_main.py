@@ -32,6 +32,13 @@ def default_discovery(env: MutableMapping[str, str] = os.environ) -> str:
     return env[DISCOVERY_RANGE]
 
 
+CLOCK_REMAP = ("--ros-args", "-r", "/clock:=clock")
+"""Appended to every node's arguments by :func:`run_node`: rclpy's time source subscribes to
+the absolute ``/clock``; this rule moves it to ``clock`` in the node's namespace, where the
+stack's bridge publishes its sim time (``/car1/clock``). In the root namespace it maps
+``/clock`` to itself. A ``/clock`` rule of the caller's comes first, so it wins."""
+
+
 def own_context(domain_id: int | None) -> Context:
     """An initialised rclpy context of its own on ``domain_id`` (None: the environment's), with
     no signal handlers (the caller keeps its own); end it with ``rclpy.try_shutdown(context=)``.
@@ -65,7 +72,7 @@ def run_node(name: str, make: Callable[[], _NodeT], args: list[str] | None = Non
     Args:
         name: Node name, for the error message.
         make: Builds the node (after ``rclpy.init``).
-        args: ROS arguments.
+        args: ROS arguments (default: ``sys.argv``), with :data:`CLOCK_REMAP` after them.
         spin: How to spin it on its executor, one ``SingleThreadedExecutor`` for the node's
             lifetime (``rclpy.spin_once(node)`` adds and removes the node each call, so its
             wait set is rebuilt every time); default: spin until shutdown, logging
@@ -77,6 +84,7 @@ def run_node(name: str, make: Callable[[], _NodeT], args: list[str] | None = Non
         SystemExit: With code 2 when a parameter or file is invalid, after logging why.
     """
     default_discovery()
+    args = [*(sys.argv if args is None else args), *CLOCK_REMAP]
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL if ros_signals
                else SignalHandlerOptions.NO)
     node = None

@@ -29,7 +29,7 @@ from std_srvs.srv import Trigger
 
 from arl_planner.contract.config import ConfigError
 from arl_planner.contract.observation import ObservationError, default_layout
-from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.contract.topics import FRAME_TOPICS, default_topics, namespaced
 from arl_planner.rl.planner_core import Command, PlannerCore, load_driving_policy
 from arl_planner.ros import params, ros_io
 from arl_planner.ros.guard import CallbackGuard
@@ -90,6 +90,9 @@ class Planner(LifecycleNode):
         params.declare(self, PARAMS)
         torch.set_num_threads(1)  # inference of one state; the learner shares the cores
         self.topics = default_topics()
+        self.names = {key: namespaced(spec.name, self.get_namespace())
+                      for key, spec in self.topics.topics.items()}
+        """Every topic's name under this node's namespace (topics.yaml's in the root one)."""
         self._qos = {k: ros_io.qos_profile(s.qos) for k, s in self.topics.topics.items()}
         self.layout = default_layout()
         self.core: PlannerCore | None = None
@@ -143,12 +146,12 @@ class Planner(LifecycleNode):
                                 min_retrain_interval=self._param("retrain.min_interval"))
         qos = self._qos
         self.cmd_pub = self.create_lifecycle_publisher(  # deep: the recorder may lag
-            Joy, self.topics.cmd.name, ros_io.writer_profile(self.topics.cmd.qos),
+            Joy, self.names["cmd"], ros_io.writer_profile(self.topics.cmd.qos),
             **ros_io.HOT_PATH_PUB)
         self.status_pub = self.create_lifecycle_publisher(
-            DiagnosticArray, self.topics.planner_status.name, qos["planner_status"])
+            DiagnosticArray, self.names["planner_status"], qos["planner_status"])
         self.obs_pub = self.create_lifecycle_publisher(
-            Float32MultiArray, self.topics.planner_observation.name, qos["planner_observation"]
+            Float32MultiArray, self.names["planner_observation"], qos["planner_observation"]
         ) if self._param("publish_observation") else None
         entities = self._entities
         entities += [self.cmd_pub, self.status_pub, *([self.obs_pub] if self.obs_pub else [])]
@@ -168,15 +171,14 @@ class Planner(LifecycleNode):
                                 < self._param("min_cmd_subscribers")):
             return
         qos = self._qos
-        wrap, topics = self.guard.wrap, self.topics.topics
+        wrap, names = self.guard.wrap, self.names
         for key in FRAME_TOPICS:
             self._entities.append(self.create_subscription(
-                MSG_TYPES[key], topics[key].name, wrap(topics[key].name,
-                                                       partial(self._on_part, key)),
+                MSG_TYPES[key], names[key], wrap(names[key], partial(self._on_part, key)),
                 qos[key], raw=key in ros_io.WIRE_KEYS, **ros_io.HOT_PATH_SUB))
         self._entities.append(self.create_subscription(
-            DiagnosticArray, self.topics.episode_step.name,
-            wrap(self.topics.episode_step.name, self._on_step), qos["episode_step"],
+            DiagnosticArray, names["episode_step"],
+            wrap(names["episode_step"], self._on_step), qos["episode_step"],
             **ros_io.HOT_PATH_SUB))
         self._subscribed = True
 

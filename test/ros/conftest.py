@@ -43,15 +43,16 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
-    def collect(self, key: str, msg_type: type) -> list:
+    def collect(self, key: str, msg_type: type, namespace: str = "") -> list:
         """Subscribe to topic ``key`` of topics.yaml (with a deep history: a burst is not
-        dropped); received messages append to the list."""
-        from arl_planner.contract.topics import default_topics
+        dropped), under ``namespace``; received messages append to the list."""
+        from arl_planner.contract.topics import default_topics, namespaced
         from arl_planner.ros.ros_io import BURST_DEPTH, qos_profile
 
         spec = default_topics().topics[key]
         received: list = []
-        self.node.create_subscription(msg_type, spec.name, received.append,
+        self.node.create_subscription(msg_type, namespaced(spec.name, namespace),
+                                      received.append,
                                       qos_profile(spec.qos, min_depth=BURST_DEPTH))
         return received
 
@@ -121,10 +122,17 @@ class Children:
         self.log_dir = log_dir
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str, module: str, **params: Any) -> subprocess.Popen:
+    def start(self, name: str, module: str, *, namespace: str = "",
+              params_file: Path | None = None, **params: Any) -> subprocess.Popen:
         """Start a node with ``-p key:=value`` for each parameter (``retrain__updates`` ->
-        ``retrain.updates``)."""
-        argv = [sys.executable, "-m", module, "--ros-args"]
+        ``retrain.updates``), in ``namespace`` when one is given (``-r __ns:=/<namespace>``),
+        with ``params_file`` first when one is given."""
+        from arl_planner.contract.topics import check_namespace
+
+        ns = check_namespace(namespace)
+        argv = [sys.executable, "-m", module, "--ros-args",
+                *(["--params-file", str(params_file)] if params_file else []),
+                *(["-r", f"__ns:={ns}"] if ns else [])]
         for key, value in params.items():
             text = str(value).lower() if isinstance(value, bool) else str(value)
             argv += ["-p", f"{key.replace('__', '.')}:={text}"]
