@@ -146,26 +146,39 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _stack(args: argparse.Namespace) -> int:
     """Run the bridge, planner and adapter nodes together and summarise the episodes."""
-    from arl_planner.apps.stack import StackOptions, isolated_domain_id, run_stack
+    from arl_planner.apps.stack import StackOptions, isolated_domain_id, run_stack, split_stacks
 
     domain = isolated_domain_id() if args.domain_id is None else args.domain_id
     options = StackOptions(scenario=args.scenario, policy=args.policy, episodes=args.episodes,
                            seed=args.seed, mode=args.mode, domain_id=domain,
                            with_adapter=not args.no_adapter, record=not args.no_record,
                            bag_dir=args.bag_dir, **({"run": args.run} if args.run else {}),
-                           foxglove=args.foxglove, foxglove_host=args.foxglove_host)
-    print(f"arl stack: {args.scenario}, {args.episodes} episode(s), {args.mode}, policy "
-          f"{args.policy}, ROS_DOMAIN_ID={domain} (arl retrain --domain-id {domain}), "
-          f"recording to {options.bag or 'nothing (--no-record)'}", file=sys.stderr, flush=True)
-    if args.foxglove is not None:
-        print(f"arl stack: live view for Foxglove on ws://{args.foxglove_host}:{args.foxglove} "
-              "(Open connection -> Foxglove WebSocket; layout msg_configs/foxglove/"
-              "arl_stack.json)", file=sys.stderr, flush=True)
+                           foxglove=args.foxglove, foxglove_host=args.foxglove_host,
+                           namespace=args.namespace, stacks=args.stacks)
+    try:
+        stacks = split_stacks(options)
+    except ValueError as exc:
+        print(f"arl stack: {exc}", file=sys.stderr)
+        return 2
+    for stack in stacks:
+        ns = stack.namespace
+        where = f"{ns}: " if ns else ""
+        also = f" --namespace {ns}" if ns else ""
+        print(f"arl stack: {where}{args.scenario}, {args.episodes} episode(s), {args.mode}, "
+              f"policy {args.policy}, seed {stack.seed}, ROS_DOMAIN_ID={domain} (arl retrain "
+              f"--domain-id {domain}{also}), recording to "
+              f"{stack.bag or 'nothing (--no-record)'}", file=sys.stderr, flush=True)
+        if stack.foxglove is not None:
+            print(f"arl stack: {where}live view for Foxglove on ws://{args.foxglove_host}:"
+                  f"{stack.foxglove} (Open connection -> Foxglove WebSocket; layout "
+                  "msg_configs/foxglove/arl_stack.json)", file=sys.stderr, flush=True)
     if args.log_dir:
         args.log_dir.mkdir(parents=True, exist_ok=True)
     summary = run_stack(options, log_dir=args.log_dir)
     print(json.dumps(summary))
-    return 0 if summary["episodes"] == args.episodes or summary["interrupted_by"] else 1
+    complete = all(s["episodes"] == args.episodes
+                   for s in summary.get("stacks", {"": summary}).values())
+    return 0 if complete or summary["interrupted_by"] else 1
 
 
 def _bag_eval(args: argparse.Namespace) -> int:
@@ -196,7 +209,7 @@ def _bag_play(args: argparse.Namespace) -> int:
     stop: list[int] = []
     signal.signal(signal.SIGINT, lambda num, _frame: stop.append(num))
     summary = play_bag(args.bag, rate=args.rate, topics=args.topics, domain_id=args.domain_id,
-                       delay=args.delay, should_stop=lambda: bool(stop),
+                       namespace=args.namespace, delay=args.delay, should_stop=lambda: bool(stop),
                        echo=lambda text: print(text, file=sys.stderr))
     print(json.dumps(summary))
     return 0
@@ -228,7 +241,7 @@ def _retrain(args: argparse.Namespace) -> int:
     from arl_planner.apps.stack import retrain
 
     result = retrain(args.domain_id, updates=args.updates, timeout=args.timeout,
-                     session_timeout=args.session_timeout)
+                     session_timeout=args.session_timeout, namespace=args.namespace)
     print(json.dumps(result))
     return 0 if result["success"] else 1
 
@@ -370,6 +383,13 @@ def build_parser() -> argparse.ArgumentParser:
     stack.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
                        help="bind the live view to HOST instead of localhost (serves the "
                             "stack, unauthenticated, to whoever reaches it)")
+    stack.add_argument("--namespace", default="", metavar="NS",
+                       help="ROS namespace of the stack (car1: every topic, service and "
+                            "parameter under /car1); with --stacks N, their prefix (default car)")
+    stack.add_argument("--stacks", type=_positive, default=1, metavar="N",
+                       help="run N independent stacks side by side on the domain, in "
+                            "namespaces car1..carN (seeds seed..seed+N-1), each with its own "
+                            "bag <run>-carI and summary")
     stack.set_defaults(func=_stack)
 
     bag = sub.add_parser("bag", help="recorded runs: evaluate, replay or render a bag")
@@ -389,6 +409,10 @@ def build_parser() -> argparse.ArgumentParser:
     bag_play.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the env's)")
     bag_play.add_argument("--delay", type=float, default=1.0,
                           help="seconds between creating the publishers and the first message")
+    bag_play.add_argument("--namespace", metavar="NS",
+                          help="play the stack's topics under this namespace (car2: "
+                               "/car2/arl/...), whatever namespace they were recorded in; "
+                               "default: the names as recorded")
     bag_play.set_defaults(func=_bag_play)
     bag_render = bag_sub.add_parser("render", help="draw one recorded episode top-down to an "
                                     "MP4 or GIF, from the bag alone")
@@ -414,6 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
                          help="seconds to wait for each service")
     retrain.add_argument("--session-timeout", type=float, default=3600.0,
                          help="seconds to wait for the session's end")
+    retrain.add_argument("--namespace", default="", metavar="NS",
+                         help="the stack's ROS namespace (arl stack --namespace / --stacks)")
     retrain.set_defaults(func=_retrain)
     return parser
 

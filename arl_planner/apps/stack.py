@@ -1,5 +1,10 @@
 """``arl stack`` and ``arl retrain`` for pip installs (no ``ros2 launch`` / ``ros2 service``):
-start the three nodes as processes on one ROS domain, report outcomes, stop cleanly."""
+start the three nodes as processes on one ROS domain, report outcomes, stop cleanly.
+
+A stack may run in a ROS namespace (``--namespace car1``: every node gets ``-r __ns:=/car1``,
+so every topic, service and parameter is under ``/car1``), and ``--stacks N`` runs N
+independent stacks side by side on one domain, in ``car1`` ... ``carN``
+(:func:`split_stacks`), each with its own bag and summary."""
 
 from __future__ import annotations
 
@@ -11,12 +16,13 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from arl_planner.bag.bag import check_run_name, default_run_name
 from arl_planner.contract.config import config_dir
+from arl_planner.contract.topics import check_namespace, namespaced
 from arl_planner.ros.node_main import default_discovery
 
 RECORDER = ("arl_recorder", "arl_planner.bag.recorder_node", "arl_recorder.yaml")
@@ -69,11 +75,50 @@ class StackOptions:
     """Serve the live view to Foxglove on this WebSocket port (None: no live view)."""
     foxglove_host: str = "127.0.0.1"
     """Where the live view binds; any address but localhost is allowed explicitly by this."""
+    namespace: str = ""
+    """The stack's ROS namespace (``car1`` or ``/car1``; empty: the root namespace, whose
+    names are exactly topics.yaml's). With ``stacks`` > 1: the prefix of the stacks'
+    namespaces (empty: ``car``)."""
+    stacks: int = 1
+    """How many independent stacks to run side by side (:func:`split_stacks`)."""
 
     @property
     def bag(self) -> Path | None:
         """Where the run is recorded (None without recording)."""
         return self.bag_dir / self.run if self.record else None
+
+
+def split_stacks(options: StackOptions) -> list[StackOptions]:
+    """The options of each stack ``options`` asks for. One stack: ``options`` itself, its
+    namespace made absolute. ``stacks`` = N > 1: stack ``i`` (1..N) runs in namespace
+    ``<namespace or car><i>`` with seed ``seed + i - 1`` (other maps per car), records to
+    ``<run>-<namespace>`` (``/car1`` -> ``run-car1``, ``/fleet/car1`` -> ``run-fleet.car1``)
+    and serves its live view on ``foxglove + i - 1``.
+
+    Raises:
+        ValueError: For fewer than one stack or a namespace that is not a ROS namespace.
+    """
+    if options.stacks < 1:
+        raise ValueError(f"stacks={options.stacks}, expected at least 1")
+    if options.stacks == 1:
+        return [replace(options, namespace=check_namespace(options.namespace))]
+    prefix = options.namespace.rstrip("/") or "car"
+    out = []
+    for i in range(1, options.stacks + 1):
+        ns = check_namespace(f"{prefix}{i}")
+        out.append(replace(options, namespace=ns, stacks=1, seed=options.seed + i - 1,
+                           run=check_run_name(f"{options.run}-{ns.strip('/').replace('/', '.')}"),
+                           foxglove=None if options.foxglove is None
+                           else options.foxglove + i - 1))
+    return out
+
+
+def process_name(options: StackOptions, node: str) -> str:
+    """The name ``arl stack`` gives the process of ``node`` of a stack (its log is
+    ``<log_dir>/<name>.log``): the node name, under the namespace's path when there is one
+    (``car1/sim_bridge``)."""
+    ns = check_namespace(options.namespace)
+    return f"{ns.strip('/')}/{node}" if ns else node
 
 
 def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
@@ -93,6 +138,7 @@ def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
            "arl_recorder": {"bag_dir": str(options.bag_dir), "run": check_run_name(options.run)},
            "arl_foxglove": {"port": str(options.foxglove), "host": options.foxglove_host,
                             "allow_remote": str(options.foxglove_host not in LOCALHOST).lower()}}
+    ns = check_namespace(options.namespace)
     commands = []
     for name, module, params_file in (((RECORDER,) if options.record else ()) + NODES
                                       + ((FOXGLOVE,) if options.foxglove is not None else ())):
@@ -100,9 +146,11 @@ def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
             continue
         argv = [sys.executable, "-m", module, "--ros-args", "--params-file",
                 str(config_dir() / "params" / params_file)]
+        if ns:  # every name under it; the nodes' time source follows ns/clock (node_main)
+            argv += ["-r", f"__ns:={ns}"]
         for key, value in {**own[name], **options.params.get(name, {})}.items():
             argv += ["-p", f"{key}:={value}"]
-        commands.append((name, argv))
+        commands.append((process_name(options, name), argv))
     return commands
 
 
@@ -137,8 +185,10 @@ class Processes:
     def start(self, commands: list[tuple[str, list[str]]]) -> None:
         """Start ``(name, argv)`` children."""
         for name, argv in commands:
-            out = (open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed at exit
-                   if self.log_dir else None)
+            log = self.log_dir / f"{name}.log" if self.log_dir else None
+            if log is not None:
+                log.parent.mkdir(parents=True, exist_ok=True)  # car1/sim_bridge.log
+            out = open(log, "w") if log else None  # noqa: SIM115 - closed at exit
             self.children[name] = subprocess.Popen(argv, env=self.env, stdout=out,
                                                    stderr=subprocess.STDOUT if out else None,
                                                    start_new_session=True,
@@ -149,7 +199,7 @@ class Processes:
         return {n: p.returncode for n, p in self.children.items() if p.poll() is not None}
 
     def stop(self, timeout: float = 10.0, *, sig: int = signal.SIGINT,
-             last: tuple[str, ...] = (RECORDER[0],)) -> dict[str, int]:
+             last: tuple[str, ...] | list[str] = (RECORDER[0],)) -> dict[str, int]:
         """Send ``sig`` to every child (to those in ``last`` once the others have exited, so
         that the recorder gets everything), wait up to ``timeout`` s each round, then kill;
         return the exit codes."""
@@ -168,124 +218,175 @@ class Processes:
         return {n: p.returncode for n, p in self.children.items()}
 
 
+class _Heard:
+    """What ``arl stack`` hears of one stack: its outcomes (echoed as they arrive) and step
+    reports, subscribed under its namespace, and the live metrics of them."""
+
+    def __init__(self, options: StackOptions, node: Any, echo: Callable[[str], None]) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from arl_planner.contract.topics import default_topics
+        from arl_planner.rl.metrics import EpisodeBuilder
+        from arl_planner.ros import ros_io
+
+        self.options = options
+        self.outcomes: list[dict[str, str]] = []
+        self.episodes = EpisodeBuilder()  # the live metrics, computed as arl bag eval does
+        self.steps: dict[str, float] = {"count": 0}  # the stepping rate, from the arrivals
+        ns = options.namespace
+        said = f"{ns}: " if ns else ""
+        topics = default_topics()
+
+        def on_outcome(msg: DiagnosticArray) -> None:
+            values = ros_io.diagnostic_values(msg)
+            self.outcomes.append(values)
+            self.episodes.outcome(values)
+            echo(f"{said}episode {values.get('episode')}: {values.get('outcome')}  reward "
+                 f"{float(values.get('reward', 'nan')):.2f}  steps {values.get('steps')}  "
+                 f"route {100 * float(values.get('route_completion', 'nan')):.1f} %")
+
+        def on_step(msg: DiagnosticArray) -> None:
+            self.episodes.step(ros_io.diagnostic_values(msg), ros_io.from_time(msg.header.stamp))
+            self.steps["last"] = time.monotonic()
+            self.steps.setdefault("first", self.steps["last"])
+            self.steps["count"] += 1
+
+        # Deep histories: a moment's stall of this process must not cost a report.
+        for spec, callback in ((topics.episode_outcome, on_outcome),
+                               (topics.episode_step, on_step)):
+            node.create_subscription(DiagnosticArray, namespaced(spec.name, ns), callback,
+                                     ros_io.qos_profile(spec.qos, min_depth=ros_io.BURST_DEPTH))
+
+    @property
+    def done(self) -> bool:
+        """Every episode's outcome has arrived."""
+        return len(self.outcomes) >= self.options.episodes
+
+    def summary(self, domain: int, early: dict[str, int], codes: dict[str, int],
+                stop_signal: list[int], wall_s: float) -> dict[str, Any]:
+        """The stack's summary (what ``arl stack`` prints for one stack)."""
+        from arl_planner.rl.metrics import summarise
+
+        options, outcomes, steps = self.options, self.outcomes, self.steps
+        counts = Counter(o.get("outcome") for o in outcomes)
+        rewards = [float(o["reward"]) for o in outcomes if "reward" in o]
+        try:
+            metrics: dict | str = summarise(self.episodes.records(),
+                                            dt=self.episodes.dt or 0.1)
+        except ValueError as exc:  # lost step reports: no metrics rather than wrong ones
+            metrics = str(exc)
+        own = {process: node for node, process in self.processes(codes).items()}
+        return {"scenario": options.scenario, "policy": options.policy, "mode": options.mode,
+                "domain_id": domain, "namespace": options.namespace or None,
+                "episodes": len(outcomes), "outcomes": dict(counts),
+                "reward_mean": sum(rewards) / len(rewards) if rewards else None,
+                "metrics": metrics, "bag": str(options.bag) if options.bag else None,
+                "steps_per_s": round((steps["count"] - 1) / (steps["last"] - steps["first"]),
+                                     1) if steps["count"] > 1 else None,
+                "wall_s": wall_s,
+                "interrupted_by": signal.Signals(stop_signal[0]).name if stop_signal else None,
+                "exited_early": {own[n]: c for n, c in early.items()
+                                 if n in own and (own[n] != "sim_bridge" or c)},
+                "exit_codes": {own[n]: c for n, c in codes.items() if n in own}}
+
+    def processes(self, names: Any) -> dict[str, str]:
+        """Node name -> process name of this stack's processes among ``names``."""
+        return {node: name for node in (RECORDER[0], *(n[0] for n in NODES), FOXGLOVE[0])
+                if (name := process_name(self.options, node)) in names}
+
+
 def run_stack(options: StackOptions, *, echo: Callable[[str], None] = print,
               log_dir: Path | None = None) -> dict:
-    """Run the stack until the bridge's episode limit or a signal; return a summary.
+    """Run the stack (or ``options.stacks`` stacks side by side, :func:`split_stacks`) until
+    each bridge's episode limit or a signal; return a summary.
 
-    Each episode outcome is echoed as it arrives.
+    Each episode outcome is echoed as it arrives (prefixed with its stack's namespace, when it
+    has one). One stack gives its summary; several give ``{"stacks": {namespace: summary},
+    "episodes" (all of them), "domain_id", "wall_s", "interrupted_by"}``.
     """
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
 
     from arl_planner.contract.topics import default_topics
-    from arl_planner.rl.metrics import EpisodeBuilder, summarise
-    from arl_planner.ros import ros_io
     from arl_planner.ros.node_main import own_context
 
+    stacks = split_stacks(options)
     domain = isolated_domain_id() if options.domain_id is None else options.domain_id
     env = ros_env(domain)
     stop_signal: list[int] = []
     previous = {s: signal.signal(s, lambda num, _f: stop_signal.append(num))
                 for s in (signal.SIGINT, signal.SIGTERM)}
-    outcomes: list[dict[str, str]] = []
     start = time.monotonic()
     context = own_context(domain)
     # Subscribe before the nodes start, so that discovery is done before the first outcome.
     node = rclpy.create_node("arl_stack", context=context)
-    spec = default_topics().episode_outcome
-
-    episodes = EpisodeBuilder()  # the live metrics, computed as arl bag eval computes them
-
-    def on_outcome(msg: DiagnosticArray) -> None:
-        values = ros_io.diagnostic_values(msg)
-        outcomes.append(values)
-        episodes.outcome(values)
-        echo(f"episode {values.get('episode')}: {values.get('outcome')}  reward "
-             f"{float(values.get('reward', 'nan')):.2f}  steps {values.get('steps')}  "
-             f"route {100 * float(values.get('route_completion', 'nan')):.1f} %")
-
-    # Deep histories: a moment's stall of this process must not cost a report.
-    node.create_subscription(DiagnosticArray, spec.name, on_outcome,
-                             ros_io.qos_profile(spec.qos, min_depth=ros_io.BURST_DEPTH))
-    step_spec = default_topics().episode_step
-    steps: dict[str, float] = {"count": 0}  # the stepping rate, from the reports' arrivals
-
-    def on_step(msg: DiagnosticArray) -> None:
-        episodes.step(ros_io.diagnostic_values(msg), ros_io.from_time(msg.header.stamp))
-        steps["last"] = time.monotonic()
-        steps.setdefault("first", steps["last"])
-        steps["count"] += 1
-
-    node.create_subscription(DiagnosticArray, step_spec.name, on_step,
-                             ros_io.qos_profile(step_spec.qos, min_depth=ros_io.BURST_DEPTH))
+    heard = [_Heard(stack, node, echo) for stack in stacks]
     procs = Processes([], env, log_dir)
-    commands = node_commands(options)
+    commands = [node_commands(stack) for stack in stacks]
+    recorders = [process_name(stack, RECORDER[0]) for stack in stacks if stack.record]
     try:
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        if options.record:  # the recorder's subscriptions exist before anything is published
-            procs.start(commands[:1])
-            commands = commands[1:]
-            _wait_for_recorder(node, executor, procs, lambda: bool(stop_signal))
+        if options.record:  # the recorders' subscriptions exist before anything is published
+            procs.start([c[0] for c in commands])
+            commands = [c[1:] for c in commands]
+            odom = default_topics().odom.name  # this process does not subscribe to it itself
+            _wait_for_recorder(node, executor, procs, lambda: bool(stop_signal),
+                               topics=[namespaced(odom, s.namespace) for s in stacks])
         if not stop_signal:  # interrupted while the recorder started: nothing else to run
-            procs.start(commands)
-        while not stop_signal and len(outcomes) < options.episodes:
+            procs.start([c for stack_commands in commands for c in stack_commands])
+
+        def over(h: _Heard) -> bool:  # all its outcomes, or one of its processes has exited
+            return h.done or any(procs.children[n].poll() is not None
+                                 for n in h.processes(procs.children).values())
+
+        while not stop_signal and not all(over(h) for h in heard):
             executor.spin_once(timeout_sec=0.1)
-            if procs.exited():
-                break
         # The bridge may exit right after its last outcome, and the last step report travels
         # on another topic: give the messages a moment to land.
         grace = time.monotonic() + 2.0
-        while (not stop_signal and (len(outcomes) < options.episodes or not episodes.complete)
+        while (not stop_signal and any(not h.done or not h.episodes.complete for h in heard)
                and time.monotonic() < grace):
             executor.spin_once(timeout_sec=0.05)
         early = procs.exited()
-        # The bridge exits by itself once every subscriber (the recorder too) acknowledged its
-        # last messages; stopping it earlier could cut a retransmission short.
-        bridge = procs.children.get(NODES[0][0])
+        # Each bridge exits by itself once every subscriber (the recorder too) acknowledged
+        # its last messages; stopping it earlier could cut a retransmission short.
+        bridges = [(h, procs.children.get(process_name(h.options, NODES[0][0])))
+                   for h in heard]
         deadline = time.monotonic() + BRIDGE_EXIT_TIMEOUT
-        while (not stop_signal and len(outcomes) >= options.episodes and bridge is not None
-               and bridge.poll() is None and time.monotonic() < deadline):
+        while (not stop_signal and any(h.done and b is not None and b.poll() is None
+                                       for h, b in bridges)
+               and time.monotonic() < deadline):
             executor.spin_once(timeout_sec=0.05)
-        codes = procs.stop(sig=stop_signal[0] if stop_signal else signal.SIGINT)  # forwarded
+        codes = procs.stop(sig=stop_signal[0] if stop_signal else signal.SIGINT,  # forwarded
+                           last=recorders)
         node.destroy_node()
     finally:
         if any(p.poll() is None for p in procs.children.values()):
-            procs.stop()
+            procs.stop(last=recorders)
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    counts = Counter(o.get("outcome") for o in outcomes)
-    rewards = [float(o["reward"]) for o in outcomes if "reward" in o]
-    try:
-        metrics: dict | str = summarise(episodes.records(), dt=episodes.dt or 0.1)
-    except ValueError as exc:  # lost step reports: no metrics rather than wrong ones
-        metrics = str(exc)
-    return {"scenario": options.scenario, "policy": options.policy, "mode": options.mode,
-            "domain_id": domain, "episodes": len(outcomes), "outcomes": dict(counts),
-            "reward_mean": sum(rewards) / len(rewards) if rewards else None,
-            "metrics": metrics, "bag": str(options.bag) if options.bag else None,
-            "steps_per_s": round((steps["count"] - 1) / (steps["last"] - steps["first"]), 1)
-            if steps["count"] > 1 else None,
-            "wall_s": round(time.monotonic() - start, 2),
-            "interrupted_by": signal.Signals(stop_signal[0]).name if stop_signal else None,
-            "exited_early": {n: c for n, c in early.items() if n != "sim_bridge" or c},
-            "exit_codes": codes}
+    wall_s = round(time.monotonic() - start, 2)
+    summaries = [h.summary(domain, early, codes, stop_signal, wall_s) for h in heard]
+    if options.stacks == 1:
+        return summaries[0]
+    return {"stacks": {s["namespace"]: s for s in summaries}, "domain_id": domain,
+            "episodes": sum(s["episodes"] for s in summaries), "wall_s": wall_s,
+            "interrupted_by": signal.Signals(stop_signal[0]).name if stop_signal else None}
 
 
 def _wait_for_recorder(node: Any, executor: Any, procs: Processes,
-                       stopped: Callable[[], bool], timeout: float = 30.0) -> None:
-    """Spin until the recorder's subscriptions are known here (or it exits, or a signal).
+                       stopped: Callable[[], bool], timeout: float = 30.0, *,
+                       topics: list[str]) -> None:
+    """Spin until the recorders' subscriptions to ``topics`` (one odometry topic per stack)
+    are known here (or one exits, or a signal).
 
     Raises:
-        RuntimeError: If the recorder exits or its subscriptions do not appear in time.
+        RuntimeError: If a recorder exits or its subscriptions do not appear in time.
     """
-    from arl_planner.contract.topics import default_topics
-
-    odom = default_topics().odom.name  # this process does not subscribe to it itself
     deadline = time.monotonic() + timeout
-    while not stopped() and node.count_subscribers(odom) == 0:
+    while not stopped() and any(node.count_subscribers(t) == 0 for t in topics):
         if procs.exited():
             raise RuntimeError(f"the recorder exited with code {procs.exited()} before "
                                "recording (see its log)")
@@ -295,8 +396,9 @@ def _wait_for_recorder(node: Any, executor: Any, procs: Processes,
 
 
 def retrain(domain_id: int, *, updates: int | None = None, timeout: float = 10.0,
-            session_timeout: float = 3600.0) -> dict[str, Any]:
-    """Force a training session on the planner of ``domain_id`` and wait for its end.
+            session_timeout: float = 3600.0, namespace: str = "") -> dict[str, Any]:
+    """Force a training session on the planner of ``domain_id`` (in ``namespace``: that
+    stack's, ``/car1/arl_planner``) and wait for its end.
 
     Sets the planner's ``retrain.updates`` first when ``updates`` is given (through its
     standard parameter service, which checks the range), calls ``~/retrain``, then follows the
@@ -323,6 +425,8 @@ def retrain(domain_id: int, *, updates: int | None = None, timeout: float = 10.0
     from arl_planner.ros.node_main import own_context
 
     topics = default_topics()
+    ns = check_namespace(namespace)
+    where = f"ROS domain {domain_id}" + (f", namespace {ns}" if ns else "")
     context = own_context(domain_id)
     try:
         node = rclpy.create_node("arl_retrain_client", context=context)
@@ -330,16 +434,16 @@ def retrain(domain_id: int, *, updates: int | None = None, timeout: float = 10.0
         executor.add_node(node)
         statuses: list[dict[str, str]] = []
         spec = topics.planner_status
-        node.create_subscription(DiagnosticArray, spec.name,
+        node.create_subscription(DiagnosticArray, namespaced(spec.name, ns),
                                  lambda m: statuses.append(ros_io.diagnostic_values(m)),
                                  ros_io.qos_profile(spec.qos, min_depth=ros_io.BURST_DEPTH))
 
         def call(srv_type: Any, name: str, request: Any) -> Any:
+            name = namespaced(name, ns)
             client = node.create_client(srv_type, name)
             if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f"service {name} is not available on ROS domain "
-                                   f"{domain_id} after {timeout} s (is the planner running "
-                                   "there?)")
+                raise TimeoutError(f"service {name} is not available on {where} after "
+                                   f"{timeout} s (is the planner running there?)")
             future = client.call_async(request)
             executor.spin_until_future_complete(future, timeout_sec=timeout)
             if not future.done():

@@ -27,7 +27,14 @@ from arl_planner.bag.bag import BagError, BagScan, decode, iter_messages, open_b
 from arl_planner.bag.metadata import RunMetadata
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import ObservationError, build_observation, default_layout
-from arl_planner.contract.topics import FRAME_TOPICS, default_topics
+from arl_planner.contract.topics import (
+    FRAME_TOPICS,
+    default_topics,
+    namespace_of,
+    namespaced,
+    recorded_namespace,
+    relative_to,
+)
 from arl_planner.rl.metrics import EpisodeBuilder, rolling_success, summarise
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 from arl_planner.ros import ros_io
@@ -91,12 +98,17 @@ def _read(rec: Recording, *, frames: bool) -> Iterator[Event]:
             listed); at the end, after what was read was yielded.
     """
     path = rec.scan.path
-    topics = default_topics().topics
+    # The namespace of the stack it recorded (arl stack --stacks: /car1): from metadata.yaml,
+    # or, in a bag that was not finalised, from the first stack topic met.
+    ns = recorded_namespace(rec.scan.listed) if rec.scan.listed else None
+    contract = default_topics().topics
     wanted = METRIC_TOPICS + PLOT_TOPICS + VERSION_TOPICS + (POLICY_TOPICS if frames else ())
-    key_of = {topics[k].name: k for k in wanted}
+    key_of = {namespaced(contract[k].name, ns): k for k in wanted} if ns is not None else {}
     assembler = FrameAssembler(FRAME_TOPICS, keep=FRAME_WINDOW)
     outcomes: list[dict[str, str]] = []
     for topic, log_ns, raw in iter_messages(rec.scan):
+        if ns is None and (ns := namespace_of(topic)) is not None:
+            key_of = {namespaced(contract[k].name, ns): k for k in wanted}
         key = key_of.get(topic)
         if key is None:
             continue
@@ -137,8 +149,10 @@ def _read(rec: Recording, *, frames: bool) -> Iterator[Event]:
                 rec.versions.append((ros_io.from_time(msg.header.stamp), int(version)))
         elif key == "cmd":
             yield "cmd", ros_io.from_time(msg.header.stamp), np.array(msg.axes, np.float32)
+    ns = ns or ""
+    names = {k: namespaced(spec.name, ns) for k, spec in contract.items()}
     for topic, msgtype in rec.scan.types.items():
-        if topic in TF_QOS and msgtype == TF_TYPE:
+        if relative_to(topic, ns) in TF_QOS and msgtype == TF_TYPE:
             continue  # not needed here, and read without tf2_msgs (ros.transforms)
         try:
             ros_io.message_type(msgtype)
@@ -147,8 +161,8 @@ def _read(rec: Recording, *, frames: bool) -> Iterator[Event]:
             warnings.warn(f"topic {topic}: message type {msgtype!r} is unknown here; its "
                           f"{rec.scan.counts[topic]} messages are skipped", stacklevel=3)
     needed = METRIC_TOPICS + (POLICY_TOPICS if frames else ())
-    missing = sorted(topics[k].name for k in needed if topics[k].name not in rec.scan.counts
-                     or topics[k].name in rec.skipped)
+    missing = sorted(names[k] for k in needed if names[k] not in rec.scan.counts
+                     or names[k] in rec.skipped)
     if missing:
         raise BagError(f"bag {path} lacks the topics {missing}, which "
                        f"{'--policy / --from-bag need' if frames else 'evaluation needs'}; it "

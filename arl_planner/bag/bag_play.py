@@ -1,6 +1,11 @@
 """``arl bag play``: republish a bag's messages at their recorded timing, for machines without
 ``ros2 bag play``. The recorded ``/clock`` is republished with them, so nodes on sim time follow
-the recording."""
+the recording.
+
+Topics are played under the names they were recorded with, unless a ``namespace`` is given:
+then the stack's topics move from the namespace they were recorded in (``/car1/arl/...``, found
+by :func:`~arl_planner.contract.topics.recorded_namespace`) to that one (``/car2/arl/...``;
+``/`` for the root), ``/clock`` and ``/tf`` with them, as every name of a stack."""
 
 from __future__ import annotations
 
@@ -13,7 +18,7 @@ from arl_planner.bag.bag import BagError, iter_messages, open_bag
 
 
 def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
-             domain_id: int | None = None, delay: float = 1.0,
+             domain_id: int | None = None, namespace: str | None = None, delay: float = 1.0,
              should_stop: Callable[[], bool] = lambda: False,
              echo: Callable[[str], None] = print) -> dict[str, Any]:
     """Publish the bag's messages (raw CDR) with the recorded gaps between them divided by
@@ -21,16 +26,25 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
 
     The publishers of the topics ``metadata.yaml`` lists are created first, then playing waits
     ``delay`` s, so that subscribers have matched before the first message (a bag that was not
-    finalised creates them as its topics appear).
+    finalised creates them as its topics appear). ``topics`` are names as recorded; the counts
+    are by the names played.
 
     Raises:
-        BagError: If the bag cannot be read, ``rate`` is not positive, or a requested topic is
-            not in the bag.
+        BagError: If the bag cannot be read, ``rate`` is not positive, a requested topic is
+            not in the bag, or ``namespace`` is not a ROS namespace.
     """
     import rclpy
     from rclpy.duration import Duration
 
-    from arl_planner.contract.topics import QosSpec, default_topics
+    from arl_planner.contract.topics import (
+        QosSpec,
+        check_namespace,
+        default_topics,
+        namespace_of,
+        namespaced,
+        recorded_namespace,
+        relative_to,
+    )
     from arl_planner.ros import ros_io
     from arl_planner.ros.node_main import own_context
     from arl_planner.ros.transforms import TF_QOS
@@ -42,6 +56,26 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
     if missing:
         raise BagError(f"topics {missing} are not in bag {path}; it holds {sorted(scan.listed)}")
     known = {spec.name: spec.qos for spec in default_topics().topics.values()} | TF_QOS
+    try:
+        target = None if namespace is None else check_namespace(namespace)
+    except ValueError as exc:
+        raise BagError(str(exc)) from exc
+    # The namespace it was recorded in: from metadata.yaml, or (a bag that was not finalised)
+    # from the first stack topic met.
+    recorded: list[str] = [recorded_namespace(scan.listed)] if scan.listed else []
+
+    def contract_name(topic: str) -> str:
+        if not recorded and (found := namespace_of(topic)) is not None:
+            recorded.append(found)
+        return relative_to(topic, recorded[0] if recorded else "")
+
+    names: dict[str, str] = {}  # bag topic -> the name it is published under
+
+    def played(topic: str) -> str:
+        if topic not in names:
+            names[topic] = topic if target is None else namespaced(contract_name(topic), target)
+        return names[topic]
+
     context = own_context(domain_id)
     node = rclpy.create_node("arl_bag_play", context=context)
     publishers: dict[str, Any] = {}
@@ -55,9 +89,10 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                 echo(f"skipping {topic}: {exc}")
                 publishers[topic] = None
                 return None
-            spec = known[topic] if topic in known else QosSpec(  # rclpy's default
+            contract = contract_name(topic)
+            spec = known[contract] if contract in known else QosSpec(  # rclpy's default
                 "reliable", "volatile", "keep_last", 10)
-            publishers[topic] = node.create_publisher(msg_class, topic,
+            publishers[topic] = node.create_publisher(msg_class, played(topic),
                                                       ros_io.writer_profile(spec))
         return publishers[topic]
 
@@ -82,9 +117,10 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
             if should_stop():
                 break
             publishers[topic].publish(raw)
-            sent[topic] = sent.get(topic, 0) + 1
-        unacked = [t for t, pub in publishers.items()  # reliable subscribers get the last ones
-                   if pub is not None and not pub.wait_for_all_acked(Duration(seconds=2.0))]
+            sent[played(topic)] = sent.get(played(topic), 0) + 1
+        unacked = [played(t) for t, pub in publishers.items()  # reliable subscribers get
+                   if pub is not None  # the last ones
+                   and not pub.wait_for_all_acked(Duration(seconds=2.0))]
         if unacked:
             echo(f"not acknowledged within 2 s by every subscriber: {unacked}")
     finally:
