@@ -27,14 +27,7 @@ from arl_planner.bag.bag import BagError, BagScan, decode, iter_messages, open_b
 from arl_planner.bag.metadata import RunMetadata
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import ObservationError, build_observation, default_layout
-from arl_planner.contract.topics import (
-    FRAME_TOPICS,
-    default_topics,
-    namespace_of,
-    namespaced,
-    recorded_namespace,
-    relative_to,
-)
+from arl_planner.contract.topics import FRAME_TOPICS, RecordedNames, default_topics
 from arl_planner.rl.metrics import EpisodeBuilder, rolling_success, summarise
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 from arl_planner.ros import ros_io
@@ -98,18 +91,14 @@ def _read(rec: Recording, *, frames: bool) -> Iterator[Event]:
             listed); at the end, after what was read was yielded.
     """
     path = rec.scan.path
-    # The namespace of the stack it recorded (arl stack --stacks: /car1): from metadata.yaml,
-    # or, in a bag that was not finalised, from the first stack topic met.
-    ns = recorded_namespace(rec.scan.listed) if rec.scan.listed else None
-    contract = default_topics().topics
+    topics = default_topics().topics
     wanted = METRIC_TOPICS + PLOT_TOPICS + VERSION_TOPICS + (POLICY_TOPICS if frames else ())
-    key_of = {namespaced(contract[k].name, ns): k for k in wanted} if ns is not None else {}
+    key_of = {topics[k].name: k for k in wanted}
+    names = RecordedNames(rec.scan.listed)  # a stack's bag from arl stack --stacks: /car1/...
     assembler = FrameAssembler(FRAME_TOPICS, keep=FRAME_WINDOW)
     outcomes: list[dict[str, str]] = []
     for topic, log_ns, raw in iter_messages(rec.scan):
-        if ns is None and (ns := namespace_of(topic)) is not None:
-            key_of = {namespaced(contract[k].name, ns): k for k in wanted}
-        key = key_of.get(topic)
+        key = key_of.get(names.contract(topic))
         if key is None:
             continue
         msg: Any
@@ -149,10 +138,8 @@ def _read(rec: Recording, *, frames: bool) -> Iterator[Event]:
                 rec.versions.append((ros_io.from_time(msg.header.stamp), int(version)))
         elif key == "cmd":
             yield "cmd", ros_io.from_time(msg.header.stamp), np.array(msg.axes, np.float32)
-    ns = ns or ""
-    names = {k: namespaced(spec.name, ns) for k, spec in contract.items()}
     for topic, msgtype in rec.scan.types.items():
-        if relative_to(topic, ns) in TF_QOS and msgtype == TF_TYPE:
+        if names.contract(topic) in TF_QOS and msgtype == TF_TYPE:
             continue  # not needed here, and read without tf2_msgs (ros.transforms)
         try:
             ros_io.message_type(msgtype)
@@ -161,8 +148,9 @@ def _read(rec: Recording, *, frames: bool) -> Iterator[Event]:
             warnings.warn(f"topic {topic}: message type {msgtype!r} is unknown here; its "
                           f"{rec.scan.counts[topic]} messages are skipped", stacklevel=3)
     needed = METRIC_TOPICS + (POLICY_TOPICS if frames else ())
-    missing = sorted(names[k] for k in needed if names[k] not in rec.scan.counts
-                     or names[k] in rec.skipped)
+    recorded = {k: names.recorded(topics[k].name) for k in needed}
+    missing = sorted(name for name in recorded.values() if name not in rec.scan.counts
+                     or name in rec.skipped)
     if missing:
         raise BagError(f"bag {path} lacks the topics {missing}, which "
                        f"{'--policy / --from-bag need' if frames else 'evaluation needs'}; it "

@@ -38,12 +38,10 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
 
     from arl_planner.contract.topics import (
         QosSpec,
+        RecordedNames,
         check_namespace,
         default_topics,
-        namespace_of,
         namespaced,
-        recorded_namespace,
-        relative_to,
     )
     from arl_planner.ros import ros_io
     from arl_planner.ros.node_main import own_context
@@ -60,20 +58,13 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
         target = None if namespace is None else check_namespace(namespace)
     except ValueError as exc:
         raise BagError(str(exc)) from exc
-    # The namespace it was recorded in: from metadata.yaml, or (a bag that was not finalised)
-    # from the first stack topic met.
-    recorded: list[str] = [recorded_namespace(scan.listed)] if scan.listed else []
-
-    def contract_name(topic: str) -> str:
-        if not recorded and (found := namespace_of(topic)) is not None:
-            recorded.append(found)
-        return relative_to(topic, recorded[0] if recorded else "")
-
+    recorded = RecordedNames(scan.listed)  # the namespace it was recorded in
     names: dict[str, str] = {}  # bag topic -> the name it is published under
 
     def played(topic: str) -> str:
         if topic not in names:
-            names[topic] = topic if target is None else namespaced(contract_name(topic), target)
+            names[topic] = (topic if target is None
+                            else namespaced(recorded.contract(topic), target))
         return names[topic]
 
     context = own_context(domain_id)
@@ -89,7 +80,7 @@ def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                 echo(f"skipping {topic}: {exc}")
                 publishers[topic] = None
                 return None
-            contract = contract_name(topic)
+            contract = recorded.contract(topic)
             spec = known[contract] if contract in known else QosSpec(  # rclpy's default
                 "reliable", "volatile", "keep_last", 10)
             publishers[topic] = node.create_publisher(msg_class, played(topic),

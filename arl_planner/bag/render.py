@@ -28,7 +28,7 @@ import numpy as np
 
 from arl_planner.bag.bag import BagError, decode, iter_messages, open_bag
 from arl_planner.contract.config import config_dir, load_yaml
-from arl_planner.contract.topics import default_topics
+from arl_planner.contract.topics import RecordedNames, default_topics
 from arl_planner.ros import ros_io
 
 TOPICS = default_topics().topics
@@ -209,10 +209,12 @@ def episodes_of(path: Path) -> tuple[dict[int, list[int]], dict[int, list[float]
     outcomes: dict[int, dict[str, str]] = {}
     versions: list[tuple[int, int]] = []
     policy = ""
-    for topic, _, raw in iter_messages(scan):
+    names = RecordedNames(scan.listed)  # a stack's bag from arl stack --stacks: /car1/...
+    for recorded, _, raw in iter_messages(scan):
+        topic = names.contract(recorded)
         if topic not in (step_topic, outcome_topic, status_topic):
             continue
-        msg = decode(scan.types[topic], raw)
+        msg = decode(scan.types[recorded], raw)
         if msg is None:
             continue
         values = ros_io.diagnostic_values(msg)
@@ -278,11 +280,12 @@ def _read_frames(path: Path, ep: Episode) -> None:
     names = {TOPICS[k].name: k for k in ("odom", "lidar", "side", "centerline", "checkpoints",
                                          "cmd_applied", "markers", "road_markers")}
     road_stamp = -1
+    recorded = RecordedNames(scan.listed)
     for topic, _, raw in iter_messages(scan):
-        key = names.get(topic)
+        key = names.get(recorded.contract(topic))
         if key is None:
             continue
-        stamp = raw_stamp(topic, raw)
+        stamp = raw_stamp(recorded.contract(topic), raw)
         if stamp is None:  # not little-endian, or an empty array: decode to know
             msg = decode(scan.types[topic], raw)
             if msg is None or key in ("markers", "road_markers"):

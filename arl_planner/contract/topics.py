@@ -234,6 +234,35 @@ def recorded_namespace(names: Iterable[str], extra: Iterable[str] = ("/tf", "/tf
     return found.most_common(1)[0][0]
 
 
+class RecordedNames:
+    """The contract names of a recording's topics (:func:`relative_to` its namespace), for the
+    bag readers. Its namespace comes from the topics ``metadata.yaml`` lists, or, in a bag that
+    was not finalised (none listed), from the first stack topic met (:func:`namespace_of`)."""
+
+    def __init__(self, listed: Iterable[str] = ()) -> None:
+        names = list(listed)
+        self.namespace: str | None = recorded_namespace(names) if names else None
+        """The recording's namespace (None while no stack topic has been met)."""
+        self._known: dict[str, str] = {}  # once the namespace is known: topic -> contract name
+
+    def contract(self, topic: str) -> str:
+        """The contract name of recorded ``topic`` (a topic outside the namespace, as it
+        is)."""
+        known = self._known.get(topic)
+        if known is not None:
+            return known
+        if self.namespace is None:
+            self.namespace = namespace_of(topic)
+        name = relative_to(topic, self.namespace or "")
+        if self.namespace is not None:
+            self._known[topic] = name
+        return name
+
+    def recorded(self, name: str) -> str:
+        """The recorded name of contract ``name`` (the inverse of :meth:`contract`)."""
+        return namespaced(name, self.namespace or "")
+
+
 def _is_namespace(prefix: str) -> bool:
     try:
         return check_namespace(prefix) == prefix != ""

@@ -17,6 +17,7 @@ from arl_planner.apps.stack import StackOptions, run_stack
 from arl_planner.bag.bag import decode, iter_messages, open_bag
 from arl_planner.bag.bag_eval import evaluate_bag
 from arl_planner.bag.metadata import RUN_RECORD
+from arl_planner.bag.render import load_episode
 from arl_planner.contract.config import config_dir
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics, namespaced
 from arl_planner.ros import ros_io
@@ -76,6 +77,8 @@ def test_two_stacks_run_side_by_side_and_each_bag_holds_only_its_own_car(
         assert scan.metadata[RUN_RECORD]["seed"] == str(3 + i)
         report, _ = evaluate_bag(bag)
         assert report["summary"] == stack["metrics"], (report["episodes"], stack)
+        episode = load_episode(bag, 0)  # and arl bag render finds its frames
+        assert len(episode.odom) == int(outcomes[0]["steps"]) + 1 and episode.road
 
 
 def test_a_namespaced_node_has_its_names_services_parameters_and_clock_under_it(

@@ -7,6 +7,7 @@ import pytest
 from arl_planner.contract.config import ConfigError, config_dir, load_yaml
 from arl_planner.contract.topics import (
     QosSpec,
+    RecordedNames,
     TopicSpec,
     check_namespace,
     default_topics,
@@ -99,3 +100,17 @@ def test_the_namespace_of_a_recording_is_found_from_its_topic_names() -> None:
     assert recorded_namespace(["/fleet/car1/arl/ego/odom", "/fleet/car1/tf"]) == "/fleet/car1"
     assert recorded_namespace(["/rosout", "/other"]) == ""
     assert recorded_namespace(["/car1/arl/ego/odom", "/arl/ego/odom"]) == ""  # the plain ones
+
+
+def test_recorded_names_come_back_to_the_contracts() -> None:
+    listed = RecordedNames(["/car1/arl/ego/odom", "/car1/tf", "/rosout"])
+    assert listed.namespace == "/car1"
+    assert listed.contract("/car1/arl/ego/odom") == "/arl/ego/odom"
+    assert listed.contract("/car2/arl/ego/odom") == "/car2/arl/ego/odom"  # not this car's
+    assert listed.recorded("/arl/cmd") == "/car1/arl/cmd"
+    unlisted = RecordedNames()  # a bag cut short: from the first stack topic met
+    assert unlisted.contract("/rosout") == "/rosout" and unlisted.namespace is None
+    assert unlisted.contract("/car2/tf_static") == "/tf_static"
+    assert unlisted.namespace == "/car2" and unlisted.contract("/car2/clock") == "/clock"
+    root = RecordedNames(["/arl/ego/odom"])
+    assert root.namespace == "" and root.contract("/arl/ego/odom") == "/arl/ego/odom"
