@@ -288,7 +288,12 @@ class Planner(LifecycleNode):
         response.success, response.message = self.core.retrain(
             self._param("retrain.updates"), time.monotonic(), save_dir=save,
             on_done=self._on_session_done)
-        self.get_logger().info(f"~/retrain: {response.message}")
+        # A refusal (too few transitions, too soon) is logged at most once a second: a burst
+        # of requests must not flood the log; every accepted session is logged.
+        if response.success:
+            self.get_logger().info(f"~/retrain: {response.message}")
+        else:
+            self.guard.log("retrain refused", f"~/retrain: {response.message}", info=True)
         self._publish_status()
         return response
 

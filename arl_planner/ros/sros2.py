@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -27,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from arl_planner.contract.config import config_dir
-from arl_planner.contract.topics import FRAME_TOPICS, Topics, default_topics
+from arl_planner.contract.topics import FRAME_TOPICS, Topics, check_namespace, default_topics
 from arl_planner.ros.transforms import TF, TF_STATIC
 
 POLICY_FILE = Path("sros2") / "policy.xml"
@@ -87,7 +86,7 @@ class Role:
 
     def enclave(self, namespace: str = "") -> str:
         """``/arl/<name>``, or ``/arl/<namespace>/<name>`` for a stack in a namespace."""
-        return f"{ENCLAVE_ROOT}{_prefix(namespace)}/{self.enclave_name or self.node}"
+        return f"{ENCLAVE_ROOT}{check_namespace(namespace)}/{self.enclave_name or self.node}"
 
 
 PLANNER = "arl_planner"
@@ -123,16 +122,6 @@ ROLES = (
 
 GLOBAL_NAMES = (*NODE_PUBLISHES, *NODE_PUBLISHES_AND_SUBSCRIBES)
 """Names that stay where they are in a namespaced stack (rcl's log and parameter events)."""
-
-
-def _prefix(namespace: str) -> str:
-    """``car1``, ``/car1/`` -> ``/car1``; the root namespace (``""``, ``/``) -> ``""``."""
-    tokens = [t for t in namespace.strip().strip("/").split("/") if t]
-    bad = [t for t in tokens if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", t)]
-    if bad:
-        raise ValueError(f"namespace {namespace!r}: bad parts {bad}, expected letters, digits "
-                         "and underscores, not starting with a digit")
-    return "".join(f"/{t}" for t in tokens)
 
 
 def _resolve(name: str, prefix: str, node: str) -> str:
@@ -174,7 +163,7 @@ def grants(role: Role, topics: Topics | None = None, namespace: str = ""
     stack name under it, as ``--ros-args -r __ns:=`` puts them; ``/rosout`` and
     ``/parameter_events`` stay global)."""
     topics = topics or default_topics()
-    ns = _prefix(namespace)
+    ns = check_namespace(namespace)
     publish = [*role.publish, *NODE_PUBLISHES, *NODE_PUBLISHES_AND_SUBSCRIBES,
                *(LIFECYCLE_PUBLISHES if role.lifecycle else ())]
     subscribe = [*role.subscribe, *NODE_PUBLISHES_AND_SUBSCRIBES,
@@ -190,7 +179,7 @@ def policy_xml(topics: Topics | None = None, namespace: str = "") -> str:
     """The SROS2 policy of every role, as the text of ``msg_configs/sros2/policy.xml`` (the
     root namespace) or of a policy for a stack in ``namespace``."""
     topics = topics or default_topics()
-    ns = _prefix(namespace) or "/"
+    ns = check_namespace(namespace) or "/"
     root = ET.Element("policy", version=POLICY_VERSION)
     enclaves = ET.SubElement(root, "enclaves")
     for role in ROLES:
@@ -264,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         text = policy_xml(namespace=args.namespace)
     except ValueError as exc:
         parser.error(str(exc))
-    if _prefix(args.namespace) and args.out is None:
+    if check_namespace(args.namespace) and args.out is None:
         parser.error("--namespace needs --out: the shipped policy is the root namespace's")
     path = args.out or config_dir() / POLICY_FILE
     if args.check:
