@@ -228,6 +228,7 @@ class _Heard:
         from arl_planner.contract.topics import default_topics
         from arl_planner.rl.metrics import EpisodeBuilder
         from arl_planner.ros import ros_io
+        from arl_planner.ros.guard import CallbackGuard
 
         self.options = options
         self.outcomes: list[dict[str, str]] = []
@@ -238,23 +239,28 @@ class _Heard:
         topics = default_topics()
 
         def on_outcome(msg: DiagnosticArray) -> None:
-            values = ros_io.diagnostic_values(msg)
-            self.outcomes.append(values)
+            values = ros_io.diagnostic_values(msg, "episode_outcome")
+            # Read first: a report that does not parse raises before it is counted.
+            reward, route = (float(values.get(k, "nan")) for k in ("reward", "route_completion"))
             self.episodes.outcome(values)
+            self.outcomes.append(values)
             echo(f"{said}episode {values.get('episode')}: {values.get('outcome')}  reward "
-                 f"{float(values.get('reward', 'nan')):.2f}  steps {values.get('steps')}  "
-                 f"route {100 * float(values.get('route_completion', 'nan')):.1f} %")
+                 f"{reward:.2f}  steps {values.get('steps')}  route {100 * route:.1f} %")
 
         def on_step(msg: DiagnosticArray) -> None:
-            self.episodes.step(ros_io.diagnostic_values(msg), ros_io.from_time(msg.header.stamp))
+            self.episodes.step(ros_io.diagnostic_values(msg, "episode_step"),
+                               ros_io.from_time(msg.header.stamp))
             self.steps["last"] = time.monotonic()
             self.steps.setdefault("first", self.steps["last"])
             self.steps["count"] += 1
 
-        # Deep histories: a moment's stall of this process must not cost a report.
+        # Deep histories: a moment's stall of this process must not cost a report. Guarded:
+        # a malformed report is dropped and said (once a second), and arl stack goes on.
+        self.guard = CallbackGuard(node)
         for spec, callback in ((topics.episode_outcome, on_outcome),
                                (topics.episode_step, on_step)):
-            node.create_subscription(DiagnosticArray, namespaced(spec.name, ns), callback,
+            name = namespaced(spec.name, ns)
+            node.create_subscription(DiagnosticArray, name, self.guard.wrap(name, callback),
                                      ros_io.qos_profile(spec.qos, min_depth=ros_io.BURST_DEPTH))
 
     @property
