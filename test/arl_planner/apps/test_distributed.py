@@ -77,7 +77,7 @@ def _workers_of(cluster, title: str) -> list[int]:
 
 
 def _kill_one_while(cluster, title: str, running: threading.Thread, ready=lambda: True,
-                    timeout: float = 60.0) -> int:
+                    timeout: float = 240.0) -> int:
     """SIGKILL one worker running ``title`` once ``ready()``, while ``running`` goes on."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and running.is_alive():
@@ -117,7 +117,9 @@ def _in_thread(work) -> tuple[threading.Thread, dict]:
     return thread, box
 
 
-def _joined(thread: threading.Thread, box: dict, timeout: float = 90.0):
+def _joined(thread: threading.Thread, box: dict, timeout: float = 300.0):
+    # Generous: a liveness bound, not a timing; a loaded 2-core machine runs a retried
+    # training task and its serial twin several times slower.
     thread.join(timeout)
     assert not thread.is_alive(), "the work did not finish"
     if "error" in box:
@@ -178,7 +180,7 @@ def test_a_training_run_killed_on_ray_resumes_from_its_checkpoint(cluster, tmp_p
         [run], address=cluster.address, threads=1, checkpoint_every_s=0, log=lambda _m: None))
     _kill_one_while(cluster, "_train_task", thread,
                     ready=lambda: (out / "resume" / "state.json").is_file())
-    got = _joined(thread, box, timeout=100)["tiny-seed0"]
+    got = _joined(thread, box)["tiny-seed0"]
     log = (out / "train.log").read_text()
     assert log.count("--- node") == 2, log  # the task ran again, after its worker died
     want = train_model(model, tmp_path / "serial", threads=1)
