@@ -49,6 +49,9 @@ def cluster():
 
     assert get_authentication_mode() == AuthenticationMode.TOKEN
     yield started
+    import ray
+
+    ray.shutdown()  # a driver still connected (a test that failed mid-sweep) blocks shutdown
     started.shutdown()
     env.undo()
 
