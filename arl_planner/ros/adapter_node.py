@@ -70,6 +70,8 @@ class Adapter(Node):
             SetParameters, namespaced(services["planner_set_parameters"].name, ns))
         self.retrain = self.create_client(Trigger, namespaced(services["retrain"].name, ns))
         self.queue: deque[tuple[int, TrainingRequest]] = deque()
+        self._unavailable_since: float | None = None
+        """Since when (monotonic s) the planner's services have not been there for a request."""
         self.busy = False
         self.planner_training = False  # a request waits for the planner's running session
         self._call: tuple[Future, float, int, TrainingRequest] | None = None
@@ -128,12 +130,20 @@ class Adapter(Node):
     def _next(self) -> None:
         if self.busy or self.planner_training or not self.queue:
             return
-        stamp, request = self.queue.popleft()
         if not (self.set_params.service_is_ready() and self.retrain.service_is_ready()):
+            # Discovery can lag the first outcome: wait up to call_timeout (the timer retries)
+            # before the queued requests are dropped.
+            now = time.monotonic()
+            self._unavailable_since = self._unavailable_since or now
+            if now - self._unavailable_since < self.call_timeout:
+                return
+            stamp, request = self.queue.popleft()
             self._decide(stamp, {"rule": request.rule, "updates": request.updates},
                          "dropped: the planner's services are not available")
             self._next()
             return
+        self._unavailable_since = None
+        stamp, request = self.queue.popleft()
         self.busy = True
         param = Parameter("retrain.updates", Parameter.Type.INTEGER, request.updates)
         self._watch(self.set_params.call_async(SetParameters.Request(
