@@ -3,8 +3,8 @@ policy.json, replay-buffer capacities; and no file is ever unpickled."""
 
 from __future__ import annotations
 
+import io
 import json
-import pickle
 from pathlib import Path
 
 import numpy as np
@@ -110,12 +110,19 @@ def test_other_dimensions_with_the_right_hash_are_refused_before_allocation(
             load(checkpoint)
 
 
+def _pickled(obj: object) -> bytes:
+    """``obj`` as a plain pickle stream (torch's legacy, non-zip format), written only."""
+    out = io.BytesIO()
+    torch.save(obj, out, _use_new_zipfile_serialization=False)
+    return out.getvalue()
+
+
 @pytest.mark.parametrize("name", ["actor.safetensors", "critic.safetensors",
                                   "optim.safetensors"])
 def test_a_pickle_renamed_safetensors_is_refused_and_never_unpickled(
         checkpoint: Path, tmp_path: Path, name: str) -> None:
     marker = tmp_path / "unpickled"
-    (checkpoint / name).write_bytes(pickle.dumps({"weight": Trap(marker)}))
+    (checkpoint / name).write_bytes(_pickled({"weight": Trap(marker)}))
     with pytest.raises(CheckpointError, match=rf"{name} is not a readable safetensors file"):
         load_trainable(checkpoint)
     torch.save({"weight": Trap(marker)}, checkpoint / name)  # torch's zip of a pickle
@@ -129,7 +136,7 @@ def test_a_pickle_renamed_safetensors_is_refused_and_never_unpickled(
 
 def test_a_pickle_renamed_buffer_is_refused_and_never_unpickled(tmp_path: Path) -> None:
     marker, file = tmp_path / "unpickled", tmp_path / "buffer.safetensors"
-    file.write_bytes(pickle.dumps(Trap(marker)))
+    file.write_bytes(_pickled(Trap(marker)))
     with pytest.raises(ValueError, match="is not a readable safetensors file"):
         ReplayBuffer.load(file)
     assert not marker.exists()
