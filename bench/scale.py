@@ -83,6 +83,9 @@ def _ray_run(job: dist.EvalJob, serial: dict, *, workers: int = 1, address: str 
         "episodes_per_s": round(episodes / total_s, 3),
         "episodes_per_s_sweep_only": round(episodes / sweep_s, 3),
         "same_records_as_serial": report["scenarios"] == serial["scenarios"],
+        # Seconds the tasks spent in their own code (policy load, the episodes), summed.
+        "task_s": report["distributed"]["task_seconds"],
+        "task_s_per_episode": round(report["distributed"]["task_seconds"] / episodes, 4),
     }
     if per_task is not None:
         out["per_task_overhead"] = per_task
@@ -116,7 +119,8 @@ def main() -> None:
         "sweep": {"policy": args.policy, "scenarios": args.scenarios,
                   "maps_per_scenario": args.episodes, "episodes": episodes},
         "serial": {"total_s": round(serial_s, 2),
-                   "episodes_per_s": round(episodes / serial_s, 3)},
+                   "episodes_per_s": round(episodes / serial_s, 3),
+                   "s_per_episode": round(serial_s / episodes, 4)},
     }
     for workers in (1, 2):
         run = _ray_run(job, serial, workers=workers, chunk=args.chunk,
@@ -162,6 +166,10 @@ def main() -> None:
     result["ray_overhead"] = {
         "start_s": one["start_s"], "stop_s": one["stop_s"], "per_task_s": per_task,
         "measured_s": round(overhead_s, 2),
+        # Its parts: the sweep's time outside the tasks' own code (dispatch, the worker's
+        # start and imports), and the tasks' episodes against the same ones run serially.
+        "outside_tasks_s": round(one["sweep_s"] - one["task_s"], 2),
+        "task_s_per_episode_vs_serial": round(one["task_s_per_episode"] * episodes / serial_s, 4),
         "measured_fraction_of_this_sweep": round(overhead_s / serial_s, 4),
         "fixed_s": round(fixed_s, 2),
         "projected_fraction_of_200_map_sweep": round(projected, 4),

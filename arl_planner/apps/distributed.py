@@ -236,10 +236,12 @@ def _eval_task(payload: PolicyPayload, scenario: Any, name: str, start: int, sto
     import ray
     import torch
 
+    began = time.perf_counter()
     torch.set_num_threads(threads)
     driver = make_driver(unpack_policy(payload), adaptive=adaptive)
     chunk = run_chunk(driver, scenario, start, stop, seed=seed, name=name)
-    return {"chunk": chunk, "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+    return {"chunk": chunk, "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid(),
+            "seconds": time.perf_counter() - began}
 
 
 def default_chunk(jobs: Sequence[EvalJob], cpus: int) -> int:
@@ -329,6 +331,7 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
     chunks: dict[int, dict[str, list[Chunk]]] = {i: {s: [] for s in j.scenarios}
                                                  for i, j in enumerate(jobs)}
     nodes: dict[int, Counter[str]] = {i: Counter() for i in range(len(jobs))}
+    task_s: Counter[int] = Counter()
     reports: dict[int, dict[str, Any]] = {}
     bar = tqdm(total=sum(j.episodes * len(j.scenarios) for j in jobs), unit="episode",
                desc=f"evaluating on Ray ({tasks} tasks, {session.cpus} CPUs)",
@@ -342,6 +345,7 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
                 piece: Chunk = result["chunk"]
                 chunks[index][scenario].append(piece)
                 nodes[index][result["node"]] += len(piece.records)
+                task_s[index] += result["seconds"]
                 bar.update(len(piece.records))
                 left[index] -= 1
                 if left[index] == 0:
@@ -355,7 +359,8 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
                         "chunk": sizes[index], "threads": threads,
                         "tasks": sum(len(_chunks(job.episodes, sizes[index]))
                                      for _ in job.scenarios),
-                        "episodes_per_node": dict(nodes[index])}
+                        "episodes_per_node": dict(nodes[index]),
+                        "task_seconds": round(task_s[index], 3)}
                     reports[index] = report
                     if on_report is not None:
                         on_report(index, report)
