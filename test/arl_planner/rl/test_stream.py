@@ -1,5 +1,6 @@
 """Frame assembly by stamp, transitions from the stream, and the online learner."""
 
+import platform
 import time
 
 import numpy as np
@@ -8,6 +9,7 @@ import torch
 
 from arl_planner.contract.config import ConfigError, config_dir, load_yaml
 from arl_planner.contract.topics import default_topics, parse_topics
+from arl_planner.rl import online_learner
 from arl_planner.rl.checkpoint import PolicyInfo
 from arl_planner.rl.online_learner import OnlineLearner
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
@@ -45,7 +47,10 @@ def test_collector_joins_observations_and_step_reports_once() -> None:
     assert col.observation(100, o1, [0.25, -1.0]) is None  # repeated frame: no duplicate
 
 
-def test_learner_refuses_until_enough_transitions_then_swaps_a_new_actor(tmp_path) -> None:
+def test_learner_refuses_until_enough_transitions_then_swaps_a_new_actor(tmp_path,
+                                                                         monkeypatch) -> None:
+    trims = []
+    monkeypatch.setattr(online_learner, "release_free_heap", lambda: trims.append(1))
     agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
     info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
                       observation_layout_hash="h", train_avg_reward=1.0, steps_trained=5,
@@ -64,6 +69,7 @@ def test_learner_refuses_until_enough_transitions_then_swaps_a_new_actor(tmp_pat
         time.sleep(0.01)  # a thread has no event to wait on here; bounded poll
     assert learner.version == 1 and learner.updates_done == 5 and learner.actor is not old
     assert learner.state == "idle" and "saved to" in learner.last_message
+    assert trims == [1]  # the session gave its freed heap back
     _, saved = TD3.load(tmp_path / "saved", expected_layout_hash="h")
     assert saved.steps_trained == 15 and saved.metadata["policy_version"] == 1
 
@@ -101,7 +107,9 @@ def test_a_bad_step_report_is_refused_and_not_kept(values, message):
     assert good is not None and good.reward == 0.5
 
 
-def test_a_session_that_diverges_is_rolled_back_and_not_saved(tmp_path) -> None:
+def test_a_session_that_diverges_is_rolled_back_and_not_saved(tmp_path, monkeypatch) -> None:
+    trims = []
+    monkeypatch.setattr(online_learner, "release_free_heap", lambda: trims.append(1))
     torch.manual_seed(0)
     agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
     info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
@@ -121,3 +129,11 @@ def test_a_session_that_diverges_is_rolled_back_and_not_saved(tmp_path) -> None:
     assert learner.version == 0 and learner.actor is old and agent.total_it == 0
     assert all(torch.equal(p, q) for p, q in zip(agent.critic.parameters(), weights, strict=True))
     assert not (tmp_path / "saved").exists()
+    assert trims == [1]  # a failed session frees its heap too
+
+
+def test_release_free_heap_calls_the_c_librarys_trim_where_there_is_one() -> None:
+    # glibc (the C library of every Linux these wheels run on) has malloc_trim; elsewhere it
+    # is a no-op.
+    glibc = platform.libc_ver()[0] == "glibc"
+    assert online_learner.release_free_heap() is glibc
