@@ -137,3 +137,29 @@ def test_release_free_heap_calls_the_c_librarys_trim_where_there_is_one() -> Non
     # is a no-op.
     glibc = platform.libc_ver()[0] == "glibc"
     assert online_learner.release_free_heap() is glibc
+
+
+def test_a_session_with_finite_losses_but_non_finite_weights_is_rolled_back(monkeypatch) -> None:
+    agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
+    info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
+                      observation_layout_hash="h", train_avg_reward=1.0, steps_trained=5,
+                      total_it=0, metadata={})
+    learner = OnlineLearner(agent, info, capacity=100, min_transitions=0)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        learner.add(Transition(rng.random(4), rng.uniform(-1, 1, 2), rng.random(4), 1.0, False))
+    actor_weights = [p.detach().clone() for p in agent.actor.parameters()]
+
+    def poisoned_train(_buffer, _updates):  # finite losses, one NaN weight in the actor
+        with torch.no_grad():
+            next(agent.actor.parameters()).view(-1)[0] = float("nan")
+        return {"critic_loss": 0.5, "actor_loss": -1.0}
+
+    monkeypatch.setattr(agent, "train", poisoned_train)
+    old = learner.actor
+    assert learner.start(5)[0]
+    learner._thread.join(30)
+    assert learner.state == "failed" and "non-finite actor weights" in learner.last_message
+    assert learner.version == 0 and learner.actor is old
+    assert all(torch.equal(p, q) for p, q in zip(agent.actor.parameters(), actor_weights,
+                                                 strict=True))
