@@ -24,6 +24,14 @@ bounded growth by design, not a leak, so the planner's entry also has the slope 
 those bytes (``rss_less_buffer_mb_per_h``; the buffer's size comes from the planner's latched
 ``/arl/planner/status``, which this process subscribes to), and the goal is judged on that.
 
+**The bag's chunk index.** An MCAP file ends with a summary that indexes every chunk, so the
+recorder's writer (the ``mcap`` library's) holds one index entry per chunk until the bag closes:
+growth with the bag's length, by design (a chunk ends each ``flush_period``, 1 s, so that a
+``kill -9`` loses at most that). The bytes an entry takes are measured here (``tracemalloc``
+around a writer of the bag's own topics), multiplied by the bag's chunks over the phase's
+hours, and the recorder's entry also has its slope less that
+(``rss_less_chunk_index_mb_per_h``), on which the goal is judged.
+
 **Recording.** After each phase its bag is read (``arl_planner.bag.bag``) and checked against
 the bridge's own counters, which its reports carry:
 
@@ -60,6 +68,7 @@ import struct
 import sys
 import tempfile
 import time
+import tracemalloc
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -67,10 +76,11 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from mcap.reader import make_reader
 from rclpy.executors import SingleThreadedExecutor
 
 from arl_planner.apps.stack import NODES, RECORDER, Processes, isolated_domain_id, ros_env
-from arl_planner.bag.bag import BagError, decode, iter_messages, open_bag
+from arl_planner.bag.bag import BagError, BagWriter, decode, iter_messages, open_bag
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.ros import ros_io
@@ -337,6 +347,11 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
             rows[name], warmup, buffer_bytes_each if name == "arl_planner" else None)}
         if name in exited:
             processes[name]["exited_at_s"] = exited[name]
+    index = _chunk_index(run_dir / "bag", wall / 3600.0)
+    recorder = processes.get(MODULES[RECORDER[1]], {})
+    if index is not None and recorder.get("rss_mb_per_h") is not None:
+        recorder["rss_less_chunk_index_mb_per_h"] = _r(recorder["rss_mb_per_h"]
+                                                        - index["mb_per_h"])
     return {"minutes": minutes, "wall_s": round(wall, 1), "warmup_s": round(warmup, 1),
             "ended_early": ended_early, "arl_stack_exit_code": codes[STACK],
             "stack": None if summary is None else {
@@ -348,6 +363,7 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
             "processes": processes,
             "recording": _recording(run_dir / "bag", mode,
                                     None if summary is None else summary.get("episodes")),
+            "chunk_index": index,
             "logs": str(log_dir)}
 
 
@@ -359,6 +375,43 @@ def _recording(bag: Path, mode: str, stack_episodes: int | None) -> dict[str, An
                 "all_recorded_but_the_last_frame": False}
 
 
+def chunk_index_bytes(types: dict[str, str], chunks: int = 500) -> float:
+    """Bytes the bag writer holds per chunk for its summary, with every topic of ``types``
+    (topic -> ``pkg/msg/Type``) in each chunk: measured with ``tracemalloc``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        writer = BagWriter(Path(tmp) / "bag")
+        for topic, msgtype in types.items():
+            writer.add_topic(topic, msgtype, [])
+        tracemalloc.start()
+        try:
+            before = tracemalloc.get_traced_memory()[0]
+            for k in range(chunks):
+                for topic in types:
+                    writer.write(topic, k + 1, b"\x00\x01\x00\x00")
+                writer.flush()
+            held = tracemalloc.get_traced_memory()[0] - before
+        finally:
+            tracemalloc.stop()
+        writer.close()
+    return held / chunks
+
+
+def _chunk_index(bag: Path, hours: float) -> dict[str, Any] | None:
+    """The bag's chunks, the writer's bytes per chunk index and their MB/h over ``hours``."""
+    try:
+        scan = open_bag(bag)
+        chunks = 0
+        for file in scan.files:
+            with file.open("rb") as stream:
+                summary = make_reader(stream).get_summary()
+            chunks += len(summary.chunk_indexes) if summary is not None else 0
+    except (BagError, OSError, ValueError):
+        return None
+    each = chunk_index_bytes(scan.listed or scan.types)
+    return {"chunks": chunks, "bytes_per_chunk": round(each, 1),
+            "mb_per_h": _r(chunks * each / MB / hours)}
+
+
 def _transition_bytes(policy: str) -> int:
     """Replay-buffer bytes per transition of ``policy``'s layout (float32 state, action,
     next state, reward, not-done)."""
@@ -367,11 +420,13 @@ def _transition_bytes(policy: str) -> int:
 
 
 def _over_goal(phases: dict[str, dict], goal: float) -> list[str]:
-    """``phase/process`` entries whose RSS slope (the planner's net of its buffer) is >= goal."""
+    """``phase/process`` entries whose RSS slope (the planner's net of its buffer, the recorder's
+    of its chunk index) is >= goal."""
     over = []
     for phase_name, phase in phases.items():
         for name, entry in phase["processes"].items():
-            slope = entry.get("rss_less_buffer_mb_per_h", entry.get("rss_mb_per_h"))
+            slope = entry.get("rss_less_buffer_mb_per_h",
+                              entry.get("rss_less_chunk_index_mb_per_h", entry.get("rss_mb_per_h")))
             if slope is None or slope >= goal:
                 over.append(f"{phase_name}/{name}")
     return over
