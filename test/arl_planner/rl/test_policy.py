@@ -22,3 +22,29 @@ def test_a_missing_policy_is_named(tmp_path: Path, monkeypatch):
     monkeypatch.setattr(policy, "POLICIES", tmp_path)  # an install that ships none
     with pytest.raises(FileNotFoundError, match=r"policy 'm2' is not shipped in this install"):
         resolve_policy("m2")
+
+
+SHIPPED_HERE = [n for n in policy.SHIPPED
+                if (policy.POLICIES / policy.ALIASES.get(n, n)).is_dir()]
+
+
+@pytest.mark.parametrize("name", SHIPPED_HERE)
+def test_each_shipped_policy_loads_to_train_with_its_evaluation_beside_it(name: str) -> None:
+    import json
+
+    from arl_planner.rl.checkpoint import load_trainable
+
+    path = resolve_policy(name)
+    agent, info = load_trainable(path)  # the contract's layout, every file and dimension
+    assert agent.state_dim == info.state_dim and info.steps_trained > 0
+    for mode in ("static", "adaptive"):
+        report = path / f"eval_{mode}.json"
+        if report.exists():  # an evaluation shipped beside it is of this mode, on S1-S5
+            data = json.loads(report.read_text())
+            assert data["adaptive"] is (mode == "adaptive")
+            assert set(data["scenarios"]) == {"s1", "s2", "s3", "s4", "s5"}
+    assert (path / "eval_static.json").exists() or (path / "eval_adaptive.json").exists()
+
+
+def test_the_default_policy_is_shipped() -> None:
+    assert "default" in SHIPPED_HERE
