@@ -27,9 +27,9 @@ def release_free_heap() -> bool:
     """Give the heap's free pages back to the system (glibc's ``malloc_trim(0)``; a few ms).
 
     A session allocates and frees megabytes (the rollback copy, the batches' temporaries, the
-    old actor); without this the planner's RSS climbs to the allocator's high-water mark over
-    its first sessions and stays there (measured: 8 MB over 40 sessions, flat with it). Return
-    whether anything was called.
+    old actor), which the allocator otherwise keeps: ``bench/learner_rss.py`` measures the
+    learner's RSS 10-17 MB lower with this over 40-60 sessions. Return whether anything was
+    called.
     """
     if _MALLOC_TRIM is None:
         return False
