@@ -99,8 +99,11 @@ def test_a_namespaced_node_has_its_names_services_parameters_and_clock_under_it(
     probe.wait_for(lambda: graph.count_subscribers("/car1/clock") >= 1,
                    "the planner's time source on /car1/clock", 20)
     assert graph.count_subscribers("/clock") == 0
+    # ~/retrain comes with configure, after the parameter services: wait for discovery.
+    wanted = {"/car1/arl_planner/retrain", "/car1/arl_planner/set_parameters"}
+    probe.wait_for(lambda: wanted <= set(dict(graph.get_service_names_and_types())),
+                   "the planner's services under /car1", 30)
     services = dict(graph.get_service_names_and_types())
-    assert {"/car1/arl_planner/retrain", "/car1/arl_planner/set_parameters"} <= set(services)
     assert not any(s.startswith("/arl_planner/") for s in services)
     probe.wait_for(lambda: graph.count_publishers("/car1/arl/planner/status") >= 1,
                    "the planner's status under /car1", 20)

@@ -1,7 +1,11 @@
 """A driving learning test that really learns: TD3 drives a short straight road to the end.
 
 The recipe is the default policy's (lateral reward, MetaDrive's -5 terminal penalties), with
-smaller networks and batches for CI; about a minute on one core.
+smaller networks and batches for CI; about a minute on one core. The update runs in fp32 here:
+in bf16 this seed's run learned on the earlier development machine and learned nothing in 20k
+or 30k steps on an AMD EPYC with native bf16 (avx512_bf16), whose bf16 matmuls round
+differently, so at this size the bf16 outcome depends on the CPU (test_td3.py pins the bf16
+update against the fp32 one).
 """
 
 import numpy as np
@@ -24,7 +28,7 @@ def test_td3_drives_a_straight_road_to_success():
     torch.manual_seed(0)
     env = ArlDrivingEnv("straight", map_seeds=range(200), overrides=RECIPE)
     held_out = ArlDrivingEnv("straight", map_seeds=range(1000, 1010), overrides=RECIPE)
-    agent = TD3(59, 2, 1.0, TD3Config(hidden=(64, 64), batch_size=128))
+    agent = TD3(59, 2, 1.0, TD3Config(hidden=(64, 64), batch_size=128, precision="fp32"))
     buffer = ReplayBuffer(59, 2, STEPS, seed=0)
 
     def success_rate() -> float:
