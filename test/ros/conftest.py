@@ -3,6 +3,7 @@ real nodes in child processes that are always stopped at teardown."""
 
 from __future__ import annotations
 
+import importlib
 import os
 import signal
 import subprocess
@@ -15,6 +16,7 @@ from typing import Any
 
 import pytest
 import torch
+import yaml
 
 from arl_planner.contract.observation import default_layout
 from arl_planner.rl.td3 import TD3, TD3Config
@@ -79,6 +81,68 @@ class Probe:
         """Destroy the node and shut the context down."""
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
+
+
+class InProcess:
+    """rclpy initialised in this process on a domain of its own with discovery off, with the
+    given parameter overrides (node name -> parameters) on top of each node's own file."""
+
+    def __init__(self, tmp: Path, overrides: dict[str, dict[str, Any]], domain: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        self.saved = {"ROS_AUTOMATIC_DISCOVERY_RANGE":
+                      os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")}
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"  # nothing outside this process
+        file = tmp / "params.yaml"
+        file.write_text(yaml.safe_dump({name: {"ros__parameters": values}
+                                        for name, values in overrides.items()}))
+        rclpy.init(args=["--ros-args", "--params-file", str(file)], domain_id=domain)
+        self.executor = SingleThreadedExecutor()
+        self.nodes: list[Any] = []
+
+    def add(self, node: Any) -> Any:
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, module: str, name: str) -> Any:
+        """A node of class ``module.name``, built as its ``main()`` builds it."""
+        return self.add(getattr(importlib.import_module(module), name)())
+
+    def spin_until(self, condition: Callable[[], bool], what: str, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def close(self) -> None:
+        for node in self.nodes:
+            node.destroy_node()
+        self.rclpy.try_shutdown()
+        for key, value in self.saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+@pytest.fixture
+def in_process(tmp_path: Path,
+               request: pytest.FixtureRequest) -> Iterator[Callable[..., InProcess]]:
+    """Start rclpy in this process (``in_process(overrides)``); shut down at teardown."""
+    started: list[InProcess] = []
+
+    def start(overrides: dict[str, dict[str, Any]] | None = None) -> InProcess:
+        started.append(InProcess(tmp_path, overrides or {}, _domain_for(request.module.__name__)))
+        return started[-1]
+
+    try:
+        yield start
+    finally:
+        for env in started:
+            env.close()
 
 
 @pytest.fixture(scope="module")

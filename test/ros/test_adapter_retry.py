@@ -5,14 +5,13 @@ under the planner's names) run in this process, with discovery off."""
 
 from __future__ import annotations
 
-import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
+from typing import Any
 
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import Trigger
 
 from arl_planner.contract.topics import default_topics
@@ -27,26 +26,12 @@ ANSWERS = [(False, "too soon: the last session was accepted 0.01 s ago"),
 """What the stand-in planner answers to its first three ``~/retrain`` calls."""
 
 
-@pytest.fixture
-def executor() -> Iterator[SingleThreadedExecutor]:
-    saved = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"  # nothing outside this process
-    rclpy.init(args=[])
-    try:
-        yield SingleThreadedExecutor()
-    finally:
-        rclpy.try_shutdown()
-        if saved is None:
-            os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
-        else:
-            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = saved
-
-
 def test_a_refused_request_is_retried_until_the_planner_takes_it(
-        executor: SingleThreadedExecutor) -> None:
+        in_process: Callable[..., Any]) -> None:
     from arl_planner.ros.adapter_node import Adapter
 
-    planner = rclpy.create_node("arl_planner")
+    env = in_process()
+    planner = env.add(rclpy.create_node("arl_planner"))
     planner.declare_parameter("retrain.updates", 10)
     calls: list[float] = []
 
@@ -56,8 +41,8 @@ def test_a_refused_request_is_retried_until_the_planner_takes_it(
         return response
 
     planner.create_service(Trigger, TOPICS.services["retrain"].name, retrain)
-    adapter = Adapter()
-    probe = rclpy.create_node("arl_test_probe")
+    adapter = env.add(Adapter())
+    probe = env.add(rclpy.create_node("arl_test_probe"))
     decisions: list[DiagnosticArray] = []
     probe.create_subscription(DiagnosticArray, TOPICS.adapter_decisions.name, decisions.append,
                               ros_io.qos_profile(TOPICS.adapter_decisions.qos))
@@ -65,35 +50,25 @@ def test_a_refused_request_is_retried_until_the_planner_takes_it(
                                      ros_io.qos_profile(TOPICS.topics["episode_outcome"].qos))
     status = probe.create_publisher(DiagnosticArray, TOPICS.topics["planner_status"].name,
                                     ros_io.qos_profile(TOPICS.topics["planner_status"].qos))
-    for node in (planner, adapter, probe):
-        executor.add_node(node)
-
-    def spin_until(condition, what: str, timeout: float = 20.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not condition():
-            assert time.monotonic() < deadline, f"timed out waiting for {what}"
-            executor.spin_once(timeout_sec=0.02)
-
-    spin_until(lambda: outcome.get_subscription_count() > 0 and adapter.retrain.service_is_ready(),
-               "the adapter's subscription and the planner's services")
+    env.spin_until(lambda: (outcome.get_subscription_count() > 0
+                            and adapter.retrain.service_is_ready()),
+                   "the adapter's subscription and the planner's services")
     # A crash: the failure rule asks for a session.
     outcome.publish(ros_io.diagnostic_array("episode_outcome", {
         "episode": 0, "outcome": "crash_vehicle", "reward": 1.0, "steps": 50}, 1))
-    spin_until(lambda: len(calls) == 2, "the first call and its retry after 'too soon'")
+    env.spin_until(lambda: len(calls) == 2, "the first call and its retry after 'too soon'")
     # Refused as 'session is running': the request waits for the planner's status to say idle.
     time.sleep(0.6)
     for _ in range(20):
-        executor.spin_once(timeout_sec=0.02)
+        env.executor.spin_once(timeout_sec=0.02)
     assert len(calls) == 2, "retried while the planner reported a running session"
     status.publish(ros_io.diagnostic_array("planner_status", {"training_state": "idle"}, 2))
-    spin_until(lambda: any(d.status[0].message == "retrain started" for d in decisions),
-               "the accepted request's decision")
+    env.spin_until(lambda: any(d.status[0].message == "retrain started" for d in decisions),
+                   "the accepted request's decision")
     for _ in range(20):
-        executor.spin_once(timeout_sec=0.02)
+        env.executor.spin_once(timeout_sec=0.02)
     made = [d.status[0].message for d in decisions]
     assert len(calls) == 3, calls
     assert made == ["retrain", "retrain started"], made  # the refusals were not decisions
     values = {kv.key: kv.value for kv in decisions[-1].status[0].values}
     assert values["rule"] == "significant_drop" and values["retrain_success"] == "True"
-    for node in (planner, adapter, probe):
-        node.destroy_node()

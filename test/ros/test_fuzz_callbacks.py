@@ -18,9 +18,7 @@ import importlib
 import math
 import os
 import re
-import time
-import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -28,12 +26,10 @@ from typing import Any
 import numpy as np
 import pytest
 import rclpy
-import yaml
 from builtin_interfaces.msg import Time
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Path as PathMsg
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Joy
 
@@ -137,48 +133,6 @@ def on_the_wire(sub: Any, msg: Any) -> Any:
 
 # --- the nodes, in this process --------------------------------------------------------------
 
-class InProcess:
-    """rclpy initialised in this process on a domain of its own with discovery off, with the
-    given parameter overrides (node name -> parameters) on top of each node's own file."""
-
-    def __init__(self, tmp: Path, overrides: dict[str, dict[str, Any]]) -> None:
-        self.saved = {"ROS_AUTOMATIC_DISCOVERY_RANGE":
-                      os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")}
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"  # nothing outside this process
-        domain = 10 + (os.getpid() + zlib.crc32(b"fuzz")) % 90
-        file = tmp / "params.yaml"
-        file.write_text(yaml.safe_dump({name: {"ros__parameters": values}
-                                        for name, values in overrides.items()}))
-        rclpy.init(args=["--ros-args", "--params-file", str(file)], domain_id=domain)
-        self.executor = SingleThreadedExecutor()
-        self.nodes: list[Any] = []
-
-    def add(self, node: Any) -> Any:
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
-
-    def node(self, module: str, name: str) -> Any:
-        """A node of class ``module.name``, built as its ``main()`` builds it."""
-        return self.add(getattr(importlib.import_module(module), name)())
-
-    def spin_until(self, condition: Callable[[], bool], what: str, timeout: float = 15.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not condition():
-            assert time.monotonic() < deadline, f"timed out waiting for {what}"
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def close(self) -> None:
-        for node in self.nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for key, value in self.saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-
-
 def capture(node: Any, topic: str) -> list[Any]:
     """Every message ``node`` publishes on ``topic`` from now on (its publishers wrapped)."""
     sent: list[Any] = []
@@ -202,17 +156,13 @@ def fuzzed_subscriptions(node: Any) -> list[Any]:
 
 
 @pytest.fixture
-def ros(tmp_path: Path, checkpoint: Path) -> Iterator[InProcess]:
-    env = InProcess(tmp_path, {
+def ros(tmp_path: Path, checkpoint: Path, in_process: Callable[..., Any]) -> Any:
+    return in_process({
         "arl_planner": {"policy": str(checkpoint), "watchdog_timeout": 60.0},
         "arl_adapter": {"policy": str(checkpoint)},
         "sim_bridge": {"scenario": "straight", "seed": 1, "cmd_timeout": 60.0},
         "arl_recorder": {"bag_dir": str(tmp_path / "bags"), "run": "fuzz"},
     })
-    try:
-        yield env
-    finally:
-        env.close()
 
 
 def _drive(subs: list[Any], data: st.DataObject) -> None:
@@ -226,7 +176,7 @@ def _drive(subs: list[Any], data: st.DataObject) -> None:
 
 # --- the tests -------------------------------------------------------------------------------
 
-def _planner(env: InProcess) -> Any:
+def _planner(env: Any) -> Any:
     node = env.node("arl_planner.ros.planner_node", "Planner")
     listener = env.add(rclpy.create_node("fuzz_cmd_listener"))
     listener.create_subscription(Joy, TOPICS.cmd.name, lambda _m: None, 10)
@@ -236,7 +186,7 @@ def _planner(env: InProcess) -> Any:
     return node
 
 
-def test_planner_callbacks_survive_anything(ros: InProcess) -> None:
+def test_planner_callbacks_survive_anything(ros: Any) -> None:
     node = _planner(ros)
     subs = fuzzed_subscriptions(node)
 
@@ -285,7 +235,7 @@ def _part(data: st.DataObject, key: str, good: Any, stamp: int) -> Any:
     return raw if isinstance(good, bytes) else deserialize_message(raw, cls)
 
 
-def test_planner_answers_each_complete_frame_exactly_once(ros: InProcess) -> None:
+def test_planner_answers_each_complete_frame_exactly_once(ros: Any) -> None:
     from arl_sim_bridge.env import ArlDrivingEnv
 
     node = _planner(ros)
@@ -313,7 +263,7 @@ def test_planner_answers_each_complete_frame_exactly_once(ros: InProcess) -> Non
     fuzz()
 
 
-def test_adapter_callbacks_survive_anything(ros: InProcess) -> None:
+def test_adapter_callbacks_survive_anything(ros: Any) -> None:
     node = ros.node("arl_planner.ros.adapter_node", "Adapter")
     subs = fuzzed_subscriptions(node)
     keys = st.sampled_from(["episode", "outcome", "reward", "steps", "route_completion",
@@ -335,7 +285,7 @@ def test_adapter_callbacks_survive_anything(ros: InProcess) -> None:
     fuzz()
 
 
-def test_bridge_callbacks_survive_anything(ros: InProcess) -> None:
+def test_bridge_callbacks_survive_anything(ros: Any) -> None:
     node = ros.node("arl_sim_bridge.bridge_node", "SimBridge")
     # A stand-in planner: every frame topic and the step reports subscribed, /arl/cmd
     # published, so that the lockstep bridge starts and applies the commands it is given.
@@ -362,7 +312,7 @@ def test_bridge_callbacks_survive_anything(ros: InProcess) -> None:
     assert len(frames) > 1  # some fuzzed commands were applied
 
 
-def test_recorder_callbacks_survive_anything(ros: InProcess) -> None:
+def test_recorder_callbacks_survive_anything(ros: Any) -> None:
     node = ros.node("arl_planner.bag.recorder_node", "Recorder")
     subs = fuzzed_subscriptions(node)
 

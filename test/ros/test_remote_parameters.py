@@ -7,12 +7,10 @@ start-up value outside a range (``buffer_capacity`` 3e6) stops the node before i
 from __future__ import annotations
 
 import math
-import os
-from collections.abc import Iterator
+from collections.abc import Callable
 from typing import Any
 
 import pytest
-import rclpy
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -27,24 +25,13 @@ MODULES = (planner_node, adapter_node, bridge_node, recorder_node, foxglove_node
 
 
 @pytest.fixture
-def context() -> Iterator[rclpy.Context]:
-    saved = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"  # nothing outside this process
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
-        if saved is None:
-            os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
-        else:
-            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = saved
+def env(in_process: Callable[..., Any]) -> Any:
+    return in_process()
 
 
-def _node(module: Any, ctx: rclpy.Context, **overrides: Any) -> Node:
-    node = Node(module.NODE_NAME, context=ctx, parameter_overrides=[
-        Parameter(k, value=v) for k, v in overrides.items()])
+def _node(module: Any, env: Any, **overrides: Any) -> Node:
+    node = env.add(Node(module.NODE_NAME, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
     params.declare(node, module.PARAMS)
     return node
 
@@ -61,8 +48,8 @@ def _other_value(value: Any) -> Any:
 
 @pytest.mark.parametrize("module", MODULES, ids=lambda m: m.NODE_NAME)
 def test_read_only_parameters_are_refused_after_start(module: Any,
-                                                      context: rclpy.Context) -> None:
-    node = _node(module, context)
+                                                      env: Any) -> None:
+    node = _node(module, env)
     read_only = [k for k, p in module.PARAMS.items() if p.read_only]
     assert read_only, module.NODE_NAME
     for key in read_only:
@@ -71,21 +58,19 @@ def test_read_only_parameters_are_refused_after_start(module: Any,
         assert not result.successful and "read-only" in result.reason, (key, result.reason)
         after = node.get_parameter(key).value
         assert after == before or (math.isnan(after) and math.isnan(before)), key
-    node.destroy_node()
 
 
-def test_the_planners_file_writing_parameters_are_read_only(context: rclpy.Context) -> None:
-    node = _node(planner_node, context)
+def test_the_planners_file_writing_parameters_are_read_only(env: Any) -> None:
+    node = _node(planner_node, env)
     for key, value in (("save_dir", "/etc/arl"), ("save_after_retrain", True)):
         result = node.set_parameters([Parameter(key, value=value)])[0]
         assert not result.successful, key
     assert node.get_parameter("save_after_retrain").value is False
-    node.destroy_node()
 
 
 @pytest.mark.parametrize("module", MODULES, ids=lambda m: m.NODE_NAME)
-def test_every_range_is_enforced_on_a_set(module: Any, context: rclpy.Context) -> None:
-    node = _node(module, context)
+def test_every_range_is_enforced_on_a_set(module: Any, env: Any) -> None:
+    node = _node(module, env)
     checked = []
     for key, param in module.PARAMS.items():
         if param.hi is None or param.read_only:
@@ -99,12 +84,10 @@ def test_every_range_is_enforced_on_a_set(module: Any, context: rclpy.Context) -
         assert good.successful, (key, good.reason)
     if module is planner_node:
         assert {"retrain.updates", "retrain.min_interval", "watchdog_timeout"} <= set(checked)
-    node.destroy_node()
 
 
-def test_an_oversized_buffer_is_refused_at_start(context: rclpy.Context) -> None:
+def test_an_oversized_buffer_is_refused_at_start(env: Any) -> None:
     with pytest.raises(InvalidParameterValueException, match="buffer_capacity"):
-        _node(planner_node, context, buffer_capacity=3_000_000)
-    node = _node(planner_node, context, buffer_capacity=2_000_000)  # the bound itself is fine
+        _node(planner_node, env, buffer_capacity=3_000_000)
+    node = _node(planner_node, env, buffer_capacity=2_000_000)  # the bound itself is fine
     assert node.get_parameter("buffer_capacity").value == 2_000_000
-    node.destroy_node()

@@ -16,6 +16,26 @@ from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollecto
 from arl_planner.rl.td3 import TD3, TD3Config
 
 
+def small_learner(reward: float = 1.0, transitions: int = 10) -> tuple[TD3, OnlineLearner]:
+    """A small TD3 and its online learner holding ``transitions`` random ones of ``reward``."""
+    agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
+    info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
+                      observation_layout_hash="h", train_avg_reward=1.0, steps_trained=5,
+                      total_it=0, metadata={})
+    learner = OnlineLearner(agent, info, capacity=100, min_transitions=0)
+    rng = np.random.default_rng(0)
+    for _ in range(transitions):
+        learner.add(Transition(rng.random(4), rng.uniform(-1, 1, 2), rng.random(4), reward,
+                               False))
+    return agent, learner
+
+
+def wait_for_session(learner: OnlineLearner) -> None:
+    deadline = time.monotonic() + 30
+    while learner.training and time.monotonic() < deadline:
+        time.sleep(0.01)  # a thread has no event to wait on here; bounded poll
+
+
 def test_assembler_completes_frames_in_any_order_and_again_when_repeated() -> None:
     asm = FrameAssembler(("a", "b"), keep=2)
     assert asm.add("a", 2, "a2") is None
@@ -51,22 +71,14 @@ def test_learner_refuses_until_enough_transitions_then_swaps_a_new_actor(tmp_pat
                                                                          monkeypatch) -> None:
     trims = []
     monkeypatch.setattr(online_learner, "release_free_heap", lambda: trims.append(1))
-    agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
-    info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
-                      observation_layout_hash="h", train_avg_reward=1.0, steps_trained=5,
-                      total_it=0, metadata={})
-    learner = OnlineLearner(agent, info, capacity=100, min_transitions=0)
-    ok, why = learner.start(5)
+    _, empty = small_learner(transitions=0)
+    ok, why = empty.start(5)
     assert not ok and "too few transitions" in why and "0" in why
-    rng = np.random.default_rng(0)
-    for _ in range(10):
-        learner.add(Transition(rng.random(4), rng.uniform(-1, 1, 2), rng.random(4), 1.0, False))
+    _, learner = small_learner()
     old = learner.actor
     ok, why = learner.start(5, save_dir=tmp_path / "saved")
     assert ok, why
-    deadline = time.monotonic() + 30
-    while learner.training and time.monotonic() < deadline:
-        time.sleep(0.01)  # a thread has no event to wait on here; bounded poll
+    wait_for_session(learner)
     assert learner.version == 1 and learner.updates_done == 5 and learner.actor is not old
     assert learner.state == "idle" and "saved to" in learner.last_message
     assert trims == [1]  # the session gave its freed heap back
@@ -111,20 +123,12 @@ def test_a_session_that_diverges_is_rolled_back_and_not_saved(tmp_path, monkeypa
     trims = []
     monkeypatch.setattr(online_learner, "release_free_heap", lambda: trims.append(1))
     torch.manual_seed(0)
-    agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
-    info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
-                      observation_layout_hash="h", train_avg_reward=1.0, steps_trained=5,
-                      total_it=0, metadata={})
-    learner = OnlineLearner(agent, info, capacity=100, min_transitions=0)
-    rng = np.random.default_rng(0)
-    for _ in range(10):  # finite float32 rewards whose squares overflow the critic loss
-        learner.add(Transition(rng.random(4), rng.uniform(-1, 1, 2), rng.random(4), 1e30, False))
+    # finite float32 rewards whose squares overflow the critic loss
+    agent, learner = small_learner(reward=1e30)
     weights = [p.detach().clone() for p in agent.critic.parameters()]
     old = learner.actor
     assert learner.start(5, save_dir=tmp_path / "saved")[0]
-    deadline = time.monotonic() + 30
-    while learner.training and time.monotonic() < deadline:
-        time.sleep(0.01)  # a thread has no event to wait on here; bounded poll
+    wait_for_session(learner)
     assert learner.state == "failed" and "diverged" in learner.last_message, learner.last_message
     assert learner.version == 0 and learner.actor is old and agent.total_it == 0
     assert all(torch.equal(p, q) for p, q in zip(agent.critic.parameters(), weights, strict=True))
@@ -140,14 +144,7 @@ def test_release_free_heap_calls_the_c_librarys_trim_where_there_is_one() -> Non
 
 
 def test_a_session_with_finite_losses_but_non_finite_weights_is_rolled_back(monkeypatch) -> None:
-    agent = TD3(4, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
-    info = PolicyInfo(config=agent.config, state_dim=4, action_dim=2, max_action=1.0,
-                      observation_layout_hash="h", train_avg_reward=1.0, steps_trained=5,
-                      total_it=0, metadata={})
-    learner = OnlineLearner(agent, info, capacity=100, min_transitions=0)
-    rng = np.random.default_rng(0)
-    for _ in range(10):
-        learner.add(Transition(rng.random(4), rng.uniform(-1, 1, 2), rng.random(4), 1.0, False))
+    agent, learner = small_learner()
     actor_weights = [p.detach().clone() for p in agent.actor.parameters()]
 
     def poisoned_train(_buffer, _updates):  # finite losses, one NaN weight in the actor
