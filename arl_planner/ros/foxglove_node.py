@@ -45,11 +45,10 @@ from functools import cache
 from typing import Any
 
 import foxglove
-import rclpy
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 from rcl_interfaces.msg import ParameterType as RosParameterType
 from rcl_interfaces.srv import GetParameters, ListParameters
-from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
@@ -60,7 +59,7 @@ from std_srvs.srv import Trigger
 
 from arl_planner.contract.topics import QosSpec, default_topics, namespaced, relative_to
 from arl_planner.ros import params, ros_io
-from arl_planner.ros.node_main import run_node
+from arl_planner.ros.node_main import run_node, spin_forgiving
 from arl_planner.ros.params import Param
 from arl_planner.ros.transforms import (
     TF,
@@ -404,16 +403,7 @@ def _spin(node: FoxgloveBridge, executor: Executor) -> None:
     events = EventsExecutor(context=executor.context)
     events.add_node(node)
     try:
-        while rclpy.ok(context=executor.context):
-            try:
-                events.spin_once(timeout_sec=0.5)
-            except ExternalShutdownException:
-                raise
-            except Exception as exc:  # any callback failure, by design
-                if not rclpy.ok(context=executor.context):
-                    raise
-                node.get_logger().error(f"a callback raised {exc!r}; dropped, the node goes on",
-                                        throttle_duration_sec=1.0)
+        spin_forgiving(node, events)
     finally:
         events.remove_node(node)
         events.shutdown()

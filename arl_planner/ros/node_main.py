@@ -50,9 +50,10 @@ def own_context(domain_id: int | None) -> Context:
     return context
 
 
-def _spin(node: Node, executor: Executor) -> None:
-    # rclpy re-raises a callback's exception out of spin, which would end the node: one bad
-    # message must not stop the stack, so it is logged (at most once a second) and dropped.
+def spin_forgiving(node: Node, executor: Executor) -> None:
+    """Spin ``node`` on ``executor`` until shutdown. rclpy re-raises a callback's exception out
+    of spin, which would end the node: one bad message must not stop the stack, so it is logged
+    (at most once a second) and dropped."""
     while rclpy.ok(context=executor.context):
         try:
             executor.spin_once(timeout_sec=0.5)
@@ -66,7 +67,8 @@ def _spin(node: Node, executor: Executor) -> None:
 
 
 def run_node(name: str, make: Callable[[], _NodeT], args: list[str] | None = None,
-             spin: Callable[[_NodeT, Executor], None] = _spin, ros_signals: bool = True) -> None:
+             spin: Callable[[_NodeT, Executor], None] = spin_forgiving,
+             ros_signals: bool = True) -> None:
     """Create a node with ``make`` and spin it until shutdown.
 
     Args:

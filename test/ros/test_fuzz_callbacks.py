@@ -9,7 +9,7 @@ every complete frame with exactly one command. Only public rclpy API is used on 
 
 Not fuzzed directly: ``/clock``, whose callback is rclpy's own TimeSource (use_sim_time): it
 raises ``ValueError`` for a negative stamp, which only the nodes' spin
-(``node_main._spin``) catches; the DDS garbage test in test_ros_stack.py sends one.
+(``node_main.spin_forgiving``) catches; the DDS garbage test in test_ros_stack.py sends one.
 """
 
 from __future__ import annotations
