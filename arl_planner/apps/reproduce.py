@@ -262,13 +262,16 @@ def plot_success(table: dict[str, Any], path: Path) -> Path:
 
 
 def plot_learning_curves(run_dirs: dict[str, Path], path: Path) -> Path:
-    """Periodic evaluation reward of every run against its training steps."""
+    """Periodic evaluation reward of every run against its training steps (a run without its
+    ``evaluations.csv``, one brought in as a finished checkpoint, is left out)."""
     import csv
 
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for name, directory in run_dirs.items():
+        if not (directory / "evaluations.csv").is_file():
+            continue
         with (directory / "evaluations.csv").open(newline="") as handle:
             rows = list(csv.DictReader(handle))
         ax.plot([int(r["total_steps"]) for r in rows], [float(r["avg_reward"]) for r in rows],

@@ -95,3 +95,7 @@ def test_reproduce_end_to_end_and_resumes(tmp_path, monkeypatch, capsys):
     assert main(args) == 0
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     assert json.loads(capsys.readouterr().out)["m1/static"]["s1"] >= 0
+    # A finished run brought in without its logs (a shipped checkpoint): the table is still made.
+    (root / "m3-seed0" / "evaluations.csv").unlink()
+    assert main(args) == 0
+    assert (results / "learning_curves.png").is_file()
