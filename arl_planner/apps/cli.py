@@ -335,7 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     repro.add_argument("--seeds", type=_seed_counts, default=2,
                        help="training seeds per model: N, or per model as m1=2,m2=1,...")
     repro.add_argument("--models", nargs="+", default=["m1", "m2", "m3", "m4"],
-                       choices=["m1", "m2", "m3", "m4"])
+                       help="m1..m4 and ablations of msg_configs/ablations.yaml (m3-penalty50, "
+                            "...)")
     repro.add_argument("--episodes", type=int, default=200, help="held-out maps per scenario")
     repro.add_argument("--runs", type=Path, default=Path("runs") / "reproduce",
                        help="where runs, evaluations and results go (default runs/reproduce)")

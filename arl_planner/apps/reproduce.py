@@ -16,6 +16,10 @@ authors' hyper-parameters and -50 penalties); ``ours`` gives each model the trai
 of the default policy (``models/default.yaml``: its scenario overrides, evaluation period and
 TD3 settings) and keeps what tells the four apart (steps, lateral reward, static or adaptive).
 
+Ablations (``msg_configs/ablations.yaml``) are models too: ``m3-penalty50`` is M3 of our recipe
+with one of its changes reverted, trained, evaluated and tabulated as the models are, and paired
+with its model in the tests.
+
 With ``--workers N`` or ``--ray-address`` the training runs are Ray tasks and the evaluations one
 sweep of Ray tasks (:mod:`arl_planner.apps.distributed`, docs/cluster.md).
 """
@@ -28,14 +32,17 @@ import math
 import os
 import sys
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from arl_planner.apps.evaluation import RULE_DRIVERS
 from arl_planner.apps.model_variants import ModelConfig, load_model
 from arl_planner.bag.plots import pyplot
+from arl_planner.contract.config import Config, config_dir, field, from_dict, load_yaml, merge
 
 BUDGETS = {"quarter": 4, "full": 1}
 """Budget name -> divisor of each model's steps (the paper's 1e6 and 2e6)."""
@@ -63,19 +70,74 @@ COMPARISONS = (("m1", "static", "m1", "adaptive"), ("m2", "static", "m2", "adapt
 paper's weakest model against its best."""
 
 
+@dataclass(frozen=True)
+class Ablation(Config):
+    """One entry of ``msg_configs/ablations.yaml``: a model of our recipe with one change."""
+
+    model: Literal["m1", "m2", "m3", "m4"] = field(doc="the model whose run it changes")
+    description: str = field(doc="one line for humans")
+    overrides: dict = field(doc="merged into the model's config after the recipe's")
+
+
+@cache
+def ablations() -> dict[str, Ablation]:
+    """The ablations of ``msg_configs/ablations.yaml`` by name.
+
+    Raises:
+        ConfigError: Naming the entry, the field and the bad value.
+    """
+    data = load_yaml(config_dir() / "ablations.yaml")
+    return {name: from_dict(Ablation, entry, f"ablations.yaml: {name}")
+            for name, entry in data.items()}
+
+
+def check_models(models: Iterable[str]) -> list[str]:
+    """``models`` as a list, each one of M1-M4 or an ablation.
+
+    Raises:
+        ValueError: Naming the unknown model and the known ones.
+    """
+    models = list(models)
+    known = [*MODELS, *ablations()]
+    for model in models:
+        if model not in known:
+            raise ValueError(f"model {model!r} is unknown, expected one of {known}")
+    return models
+
+
 def run_model(model: str, seed: int, budget: str, recipe: str = "paper") -> ModelConfig:
     """The model config of one run: the model's steps divided by the budget's, this seed,
-    with the ``ours`` recipe's training changes when asked."""
+    with the ``ours`` recipe's training changes when asked, then an ablation's change.
+
+    Raises:
+        ValueError: for an unknown budget, recipe or model, or an ablation outside ``ours``.
+    """
     if budget not in BUDGETS:
         raise ValueError(f"budget {budget!r} is unknown, expected one of {list(BUDGETS)}")
     if recipe not in RECIPES:
         raise ValueError(f"recipe {recipe!r} is unknown, expected one of {list(RECIPES)}")
-    base = load_model(model)
+    check_models([model])
+    ablation = ablations().get(model)
+    if ablation is not None and recipe != "ours":
+        raise ValueError(f"{model} changes our recipe; run it with recipe 'ours', not {recipe!r}")
+    name = model if ablation is None else ablation.model
+    base = load_model(name)
     overrides: dict[str, Any] = {"steps": base.steps // BUDGETS[budget], "seed": seed}
     if recipe == "ours":
         default = load_model("default")
-        overrides |= {name: getattr(default, name) for name in OURS_FIELDS}
-    return load_model(model, overrides)
+        overrides |= {key: getattr(default, key) for key in OURS_FIELDS}
+    if ablation is not None:
+        overrides = merge(overrides, ablation.overrides) | {
+            "name": model, "description": ablation.description}
+    return load_model(name, overrides)
+
+
+def comparisons(models: Iterable[str]) -> list[tuple[str, str, str, str]]:
+    """The paired comparisons of the table: :data:`COMPARISONS`, then each ablation against
+    its model in each mode."""
+    table = ablations()
+    return [*COMPARISONS, *((table[m].model, mode, m, mode) for m in models if m in table
+                            for mode in MODES)]
 
 
 def seeds_per_model(seeds: int | dict[str, int], models: Iterable[str]) -> dict[str, int]:
@@ -163,20 +225,22 @@ def _row(reports: list[dict], scenario: str) -> dict[str, Any]:
     }
 
 
-def summarise_table(runs: dict[tuple[str, str], list[dict]],
-                    references: dict[str, dict]) -> dict[str, Any]:
+def summarise_table(runs: dict[tuple[str, str], list[dict]], references: dict[str, dict],
+                    pairs: Iterable[tuple[str, str, str, str]] = COMPARISONS
+                    ) -> dict[str, Any]:
     """The table and the paired tests from the evaluation reports.
 
     Args:
         runs: (model, mode) -> one report per seed, in seed order.
         references: driver name -> report.
+        pairs: (model A, mode A, model B, mode B) of each paired test, where both ran.
     """
     rows = {f"{model}/{mode}": {s: _row(reports, s) for s in SCENARIOS}
             for (model, mode), reports in runs.items()}
     rows |= {name: {s: _row([report], s) for s in SCENARIOS}
              for name, report in references.items()}
     tests = []
-    for model_a, mode_a, model_b, mode_b in COMPARISONS:
+    for model_a, mode_a, model_b, mode_b in pairs:
         a, b = runs.get((model_a, mode_a)), runs.get((model_b, mode_b))
         if not a or not b:
             continue
@@ -304,7 +368,8 @@ def reproduce(runs: Path, *, budget: str = "quarter", recipe: str = "paper",
         checkpoint_every_s: Wall seconds between a training run's resume states.
 
     Raises:
-        ValueError: for an unknown budget, recipe or model, or non-positive seeds or episodes.
+        ValueError: for an unknown budget, recipe or model, an ablation outside ``ours``, or
+            non-positive seeds or episodes.
     """
     from arl_planner.apps.distributed import (
         EvalJob,
@@ -319,7 +384,7 @@ def reproduce(runs: Path, *, budget: str = "quarter", recipe: str = "paper",
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
     serial = is_serial(workers, ray_address)
-    models = list(models)
+    models = check_models(models)
     counts = seeds_per_model(seeds, models)
     root = runs / f"{recipe}-{budget}"
     command = ["arl", "reproduce", "--budget", budget, "--recipe", recipe]
@@ -361,7 +426,7 @@ def reproduce(runs: Path, *, budget: str = "quarter", recipe: str = "paper",
         else:
             model = Path(job.policy).parent.name.split("-seed")[0]
             table_runs.setdefault((model, MODES[job.adaptive]), []).append(reports[path])
-    table = summarise_table(table_runs, references)
+    table = summarise_table(table_runs, references, comparisons(models))
     _write_json(results / "results.json", {"budget": budget, "recipe": recipe,
                                            "episodes": episodes, "seeds": counts, **table})
     (results / "results.md").write_text(format_markdown(table, budget, recipe, episodes))

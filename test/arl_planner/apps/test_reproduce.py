@@ -9,6 +9,7 @@ import pytest
 from arl_planner.apps import reproduce as repro
 from arl_planner.apps.cli import main
 from arl_planner.apps.experiment import _same_training
+from arl_planner.contract.config import ConfigError
 
 
 @pytest.mark.parametrize(("a", "b", "want"), [
@@ -46,6 +47,37 @@ def test_our_recipe_takes_the_default_policys_training_changes_and_keeps_each_mo
     # The default policy's run is M4 of our recipe at the quarter budget, names aside.
     saved = json.loads(json.dumps(asdict(default)))  # as a run directory stores it
     assert _same_training(saved, repro.run_model("m4", 0, "quarter", "ours"))
+
+
+def test_each_ablation_differs_from_its_model_of_our_recipe_in_its_overrides_alone():
+    ablations = repro.ablations()
+    assert {"m3-penalty50", "m3-stall30s", "m3-paper-td3"} <= set(ablations)
+    for name, ablation in ablations.items():
+        model = asdict(repro.run_model(ablation.model, 1, "quarter", "ours"))
+        changed = asdict(repro.run_model(name, 1, "quarter", "ours"))
+        differs = {k for k in model if model[k] != changed[k]} - {"name", "description"}
+        assert differs == set(ablation.overrides), name
+        assert changed["name"] == name and changed["seed"] == 1
+    penalty = repro.run_model("m3-penalty50", 0, "quarter", "ours")
+    assert penalty.scenario_overrides["reward"]["crash_vehicle"] == -50.0
+    assert penalty.scenario_overrides["episode"] == {"max_stall_steps": 100}  # ours kept
+    assert repro.run_model("m3-paper-td3", 0, "quarter", "ours").td3_config().hidden == (400, 300)
+    assert ("m3", "static", "m3-stall30s", "static") in repro.comparisons(["m3", "m3-stall30s"])
+    with pytest.raises(ValueError, match="run it with recipe 'ours', not 'paper'"):
+        repro.run_model("m3-penalty50", 0, "quarter", "paper")
+    with pytest.raises(ValueError, match=r"model 'm9' is unknown, expected one of \['m1'"):
+        repro.run_model("m9", 0, "quarter")
+
+
+def test_a_bad_ablation_entry_names_its_field(tmp_path, monkeypatch):
+    (tmp_path / "ablations.yaml").write_text("m3-x: {model: m7, description: x, overrides: {}}\n")
+    monkeypatch.setattr(repro, "config_dir", lambda: tmp_path)
+    repro.ablations.cache_clear()
+    try:
+        with pytest.raises(ConfigError, match=r"m3-x.*model.*m7"):
+            repro.ablations()
+    finally:
+        repro.ablations.cache_clear()
 
 
 def test_seed_counts_per_model():
