@@ -59,6 +59,7 @@ from std_srvs.srv import Trigger
 
 from arl_planner.contract.topics import QosSpec, default_topics, namespaced, relative_to
 from arl_planner.ros import params, ros_io
+from arl_planner.ros.guard import CallbackGuard
 from arl_planner.ros.node_main import run_node, spin_forgiving
 from arl_planner.ros.params import Param
 from arl_planner.ros.transforms import (
@@ -161,6 +162,8 @@ class FoxgloveBridge(Node):
                              "use 'auto' or 'odom'")
         self.derive_tf = tf_source == "odom" or (tf_source == "auto" and not tf_importable)
         self.topics = default_topics()
+        self.guard = CallbackGuard(self)
+        """Relays that raise (a /tf derived from a malformed odometry) drop their message."""
         self.known = {spec.name: (spec.type, spec.qos) for spec in self.topics.topics.values()}
         self.known.update({name: (TF_TYPE, qos) for name, qos in TF_QOS.items()})
         self.fox = foxglove.Context()
@@ -284,7 +287,8 @@ class FoxgloveBridge(Node):
             reliability="best_effort", durability="volatile", history="keep_last",
             depth=qos.depth))
         return self.create_subscription(ros_io.message_type(msgtype),
-                                        namespaced(topic, self.namespace), on_message,
+                                        namespaced(topic, self.namespace),
+                                        self.guard.wrap(topic, on_message),
                                         profile, raw=True, **ros_io.HOT_PATH_SUB)
 
     # Parameters and the service ------------------------------------------------------------

@@ -12,13 +12,16 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 from std_srvs.srv import Trigger
 
@@ -173,3 +176,41 @@ def test_a_foxglove_client_watches_the_running_stack(ros_domain: int, tmp_path: 
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["interrupted_by"] == "SIGINT" and summary["exit_codes"]["arl_foxglove"] == 0, (
         out[-2000:], (tmp_path / "arl_foxglove.log").read_text()[-2000:])
+
+
+def test_the_relay_drops_what_it_cannot_convert_and_goes_on(
+        in_process: Callable[..., Any]) -> None:
+    # The bridge in this process, /tf derived from the odometry (the one relay that parses
+    # what it relays), a client watching both; then any bytes on the odometry subscription.
+    port = _free_port()
+    env = in_process({"arl_foxglove": {"port": port, "tf_source": "odom"}})
+    node = env.node("arl_planner.ros.foxglove_node", "FoxgloveBridge")
+    client = Client(port, timeout=10)
+    odom = TOPICS.odom.name
+    client.pump(lambda: {odom, "/tf"} <= set(client.channels), 10)
+    client.send({"op": "subscribe", "subscriptions": [
+        {"id": i, "channelId": client.channels[t]["id"]} for i, t in enumerate((odom, "/tf"))]})
+    env.spin_until(lambda: odom in {s.topic_name for s in node.subscriptions},
+                   "the relay's odometry subscription")
+    (sub,) = [s for s in node.subscriptions if s.topic_name == odom]
+
+    @settings(max_examples=150, deadline=None, database=None)
+    @given(st.binary(max_size=400))
+    def fuzz(raw: bytes) -> None:
+        sub.callback(raw)  # raises nothing, whatever the bytes
+
+    fuzz()
+    assert node.guard.dropped[odom] > 0  # malformed odometry was dropped, and counted
+    good = Odometry()
+    good.header.frame_id, good.child_frame_id = "map", "base_link"
+    good.header.stamp.sec, good.pose.pose.position.x = 4242, 1.5
+    sub.callback(serialize_message(good))
+    store = get_typestore(Stores.ROS2_JAZZY)
+
+    def relayed() -> bool:
+        return any(t.header.stamp.sec == 4242 and t.transform.translation.x == 1.5
+                   for raw in client.data.get(1, [])
+                   for t in store.deserialize_cdr(raw, "tf2_msgs/msg/TFMessage").transforms)
+
+    client.pump(relayed, 10)  # the relay goes on: the good odometry's /tf reached the client
+    client.exit.close()
