@@ -176,6 +176,49 @@ def test_arl_stack_runs_episodes_and_stops_cleanly(checkpoint, ros_domain, tmp_p
     assert result.stdout.count("episode ") == 2
 
 
+def test_arl_stack_drops_malformed_reports_and_counts_only_the_bridges_episodes(
+        probe, checkpoint, ros_domain, tmp_path) -> None:
+    """While ``arl stack`` runs two episodes, the probe sends, ten times a second, what
+    ``arl stack`` itself reads but cannot use: an outcome whose reward is ``abc``, an empty
+    outcome, a step report of another shape and one of 5000 values. Each is dropped with a
+    throttled line; the stack counts the bridge's two episodes alone, with their metrics."""
+    outcome = probe.publisher("episode_outcome", DiagnosticArray)
+    steps = probe.publisher("episode_step", DiagnosticArray)
+    stack = subprocess.Popen(
+        [sys.executable, "-m", "arl_planner.apps.cli", "stack", "--scenario", "straight",
+         "--policy", str(checkpoint), "--episodes", "2", "--domain-id", str(ros_domain),
+         "--no-record", "--no-adapter", "--log-dir", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        probe.wait_for(lambda: outcome.get_subscription_count() > 0 or stack.poll() is not None,
+                       "arl stack's subscription to the outcomes", 60)
+        started, sent = time.monotonic(), 0
+        while stack.poll() is None and time.monotonic() - started < 120:
+            outcome.publish(ros_io.diagnostic_array("episode_outcome", {
+                "episode": 7, "outcome": "success", "reward": "abc", "steps": 3}, 1))
+            outcome.publish(DiagnosticArray())
+            steps.publish(ros_io.diagnostic_array("episode_step", {"episode": "x"}, 1))
+            steps.publish(ros_io.diagnostic_array("episode_step",
+                                                  {str(k): k for k in range(5000)}, 1))
+            sent += 1
+            probe.executor.spin_once(timeout_sec=0.1)
+        out, err = stack.communicate(timeout=60)
+    finally:
+        if stack.poll() is None:
+            stack.kill()
+            stack.communicate()
+    wall = time.monotonic() - started
+    assert stack.returncode == 0, err[-3000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["episodes"] == 2 and sum(summary["outcomes"].values()) == 2, summary
+    assert summary["metrics"]["episodes"] == 2, summary["metrics"]
+    assert sent > 10, sent  # the garbage overlapped the episodes
+    dropped = [line for line in err.splitlines() if "dropped a message on" in line]
+    assert any("/arl/episode/outcome" in line for line in dropped), err[-3000:]
+    assert any("/arl/episode/step" in line for line in dropped), err[-3000:]
+    assert len(dropped) <= 2 * (wall + 2), (len(dropped), wall)  # one a second per topic
+
+
 def _children_on(domain: int) -> set[int]:
     """Processes whose environment names this ROS domain (arl stack's children)."""
     pids = set()
