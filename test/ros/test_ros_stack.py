@@ -514,6 +514,36 @@ def test_bridge_survives_garbage_commands(probe, children) -> None:
     assert "dropped a message on /arl/cmd" in log and "100000" in log, log[-2000:]
 
 
+def test_reset_over_dds_cuts_the_episode_and_numbers_the_next(probe, children) -> None:
+    """``/sim_bridge/reset`` called over DDS mid-episode, in lockstep: the cut episode gets no
+    outcome, and the steps after it belong to the next episode number, from step 1."""
+    from std_srvs.srv import Trigger
+
+    frames, cmd = _lockstep_peer(probe)
+    reports = probe.collect("episode_step", DiagnosticArray)
+    outcomes = probe.collect("episode_outcome", DiagnosticArray)
+    reset = probe.node.create_client(Trigger, default_topics().services["reset"].name)
+    children.start("bridge", BRIDGE, scenario="straight", cmd_timeout=5.0)
+    probe.wait_for(lambda: frames and cmd.get_subscription_count() > 0
+                   and reset.service_is_ready(), "the bridge's first frame and ~/reset", 60)
+
+    def step(n: int) -> None:
+        for _ in range(n):
+            seen = len(reports)
+            cmd.publish(_command(frames, [0.0, 0.3]))
+            probe.wait_for(lambda seen=seen: len(reports) > seen, "a step report", 10)
+
+    step(4)
+    future = reset.call_async(Trigger.Request())
+    probe.wait_for(future.done, "the reset's answer", 10)
+    assert future.result().success, future.result().message
+    step(3)
+    seen = [(v["episode"], v["step"]) for v in _values(reports)]
+    assert seen == [("0", "1"), ("0", "2"), ("0", "3"), ("0", "4"),
+                    ("1", "1"), ("1", "2"), ("1", "3")], seen
+    assert not outcomes  # the cut episode has no outcome
+
+
 def test_bridge_survives_a_command_stamped_before_zero(probe, children) -> None:
     frames, cmd = _lockstep_peer(probe)
     bridge = children.start("bridge", BRIDGE, scenario="straight", cmd_timeout=5.0)
