@@ -168,11 +168,18 @@ def _same_training(saved: object, model: ModelConfig) -> bool:
 
 
 def _resume_state(out: Path) -> Path | None:
-    # resume/, or resume.old/ when a save was cut between its two renames.
-    for name in (RESUME_DIR, f"{RESUME_DIR}.old"):
-        if all((out / name / f).exists() for f in _RESUME_FILES):
-            return out / name
-    return None
+    directory = out / RESUME_DIR
+    return directory if all((directory / f).exists() for f in _RESUME_FILES) else None
+
+
+def recover_directory(target: Path) -> bool:
+    """Put ``target.old`` back where a :func:`replace_directory` was cut between its two
+    renames (``target`` gone, ``target.old`` whole); return whether it did."""
+    old = target.with_name(f"{target.name}.old")
+    if target.exists() or not old.is_dir():
+        return False
+    os.replace(old, target)
+    return True
 
 
 def _fsync_tree(directory: Path) -> None:
@@ -194,7 +201,7 @@ def _fsync_tree(directory: Path) -> None:
 def replace_directory(target: Path, write: Callable[[Path], object]) -> None:
     """Write a directory beside ``target`` (``write(new)``), fsync it, then swap it in: a run
     killed at any moment leaves one complete directory, ``target`` or, between the two
-    renames, ``target.old`` (which readers of resume state fall back to)."""
+    renames, ``target.old`` (which :func:`recover_directory` puts back when the run goes on)."""
     new, old = target.with_name(f"{target.name}.new"), target.with_name(f"{target.name}.old")
     shutil.rmtree(new, ignore_errors=True)
     write(new)
@@ -257,6 +264,8 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
     if threads:
         torch.set_num_threads(threads)
     layout = default_layout()
+    for name in (RESUME_DIR, "best", "last"):  # a save cut between its renames
+        recover_directory(out / name)
     saved = _resume_state(out)
     summary_file = out / "summary.json"
     if saved is None and summary_file.is_file():

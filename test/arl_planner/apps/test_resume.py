@@ -182,3 +182,66 @@ def test_a_checkpoint_directory_is_replaced_whole_or_not_at_all(tmp_path):
     replace_directory(target, write("two"))
     assert (target / "b").read_text() == "two"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["best"]  # no .new or .old left
+
+
+def test_a_replacement_cut_between_its_renames_is_put_back(tmp_path, monkeypatch):
+    from arl_planner.apps import experiment
+
+    target = tmp_path / "resume"
+    experiment.replace_directory(target, lambda new: (new.mkdir(), (new / "a").write_text("1")))
+    renames = []
+
+    def killed_at_the_second(src, dst):
+        renames.append((src, dst))
+        if len(renames) == 2:
+            raise KeyboardInterrupt("killed between the renames")
+        os.rename(src, dst)
+
+    monkeypatch.setattr(experiment.os, "replace", killed_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        experiment.replace_directory(target, lambda new: (new.mkdir(),
+                                                          (new / "a").write_text("2")))
+    monkeypatch.undo()
+    assert not target.exists() and (tmp_path / "resume.old" / "a").read_text() == "1"
+    assert experiment.recover_directory(target) and (target / "a").read_text() == "1"
+    assert not experiment.recover_directory(target)  # nothing to put back now
+    experiment.replace_directory(target, lambda new: (new.mkdir(), (new / "a").write_text("3")))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["resume"]
+
+
+class Crash(Exception):
+    """A run stopped at once (as by SIGKILL), in this process."""
+
+
+def test_after_a_resume_best_only_improves(tmp_path, monkeypatch):
+    # Evaluations at 500, 1000 and 1500 steps score 10, 20 and 5; the run dies right after
+    # the resume state that follows the second, and goes on: best/ stays the 1000-step policy.
+    from arl_planner.apps import experiment
+    from arl_planner.apps.model_variants import load_model
+    from arl_planner.rl import training
+
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    model = load_model(path)
+    scores = iter([10.0, 20.0, 5.0])
+    monkeypatch.setattr(training, "evaluate_policy", lambda *_args: (next(scores), 7.0))
+    save = experiment._save_resume_state
+
+    def save_then_die(out, agent, buffer, state, metadata):
+        save(out, agent, buffer, state, metadata)
+        if state["best_reward"] == 20.0:
+            raise Crash
+
+    monkeypatch.setattr(experiment, "_save_resume_state", save_then_die)
+    out = tmp_path / "run"
+    with pytest.raises(Crash):
+        experiment.train_model(model, out, threads=1, checkpoint_every_s=0)
+    monkeypatch.setattr(experiment, "_save_resume_state", save)
+    summary = experiment.train_model(model, out, threads=1, checkpoint_every_s=0)
+    assert next(scores, None) is None  # all three evaluations were made, none twice
+    assert summary["best_eval_reward"] == 20.0
+    best = json.loads((out / "best" / "policy.json").read_text())["steps_trained"]
+    last = json.loads((out / "last" / "policy.json").read_text())["steps_trained"]
+    assert (best, last) == (1000, 1500)
+    evaluations = (out / "evaluations.csv").read_text().splitlines()
+    assert [row.split(",")[1] for row in evaluations[1:]] == ["10.0", "20.0", "5.0"]
