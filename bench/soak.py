@@ -54,6 +54,16 @@ the bridge's own counters, which its reports carry:
     python bench/soak.py [--realtime-minutes 30] [--lockstep-minutes 10] [--out DIR]
     python bench/soak.py --realtime-minutes 1 --lockstep-minutes 1 --warmup-seconds 20 \\
         --sample-seconds 2        # a smoke run, about 2.5 minutes
+    python bench/soak.py --lockstep-minutes 0 --heap-probe --out DIR   # where the planner grows
+
+**The heap probe** (``--heap-probe``): the planner runs with ``bench/heap_probe`` on its
+``PYTHONPATH``, whose ``sitecustomize`` traces its Python allocations (``tracemalloc``) from
+the end of the warm-up and writes, every ``--heap-every`` seconds, its RSS, the bytes traced
+(allocated since and still alive) and the tracebacks holding most (``<phase>/heap.jsonl``).
+The phase's ``planner_heap`` fits both: a traced slope near the RSS slope puts the growth in
+Python objects or numpy buffers (and names the lines); a traced slope near 0 puts it in native
+allocations (torch, the DDS libraries, the C heap). Tracing slows the planner's allocations
+and costs memory of its own: its RSS figures are not comparable with a run without the probe.
 """
 
 from __future__ import annotations
@@ -92,6 +102,7 @@ STACK = "arl_stack"
 EPISODE_LIMIT = 1_000_000  # the bridge's largest: the phase ends by time, not by episodes
 MB = 1e6
 GOAL_MB_PER_H = 5.0
+HEAP_PROBE = Path(__file__).resolve().parent / "heap_probe"
 
 
 # --- /proc -----------------------------------------------------------------------------------
@@ -284,6 +295,13 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
     log_dir = run_dir / "logs"
     log_dir.mkdir(parents=True)
     env = ros_env(domain)
+    if args.heap_probe:
+        env.update({"PYTHONPATH": os.pathsep.join(
+                        [str(HEAP_PROBE), *filter(None, [env.get("PYTHONPATH")])]),
+                    "ARL_HEAP_MATCH": "arl_planner.ros.planner_node",
+                    "ARL_HEAP_DIR": str(run_dir),
+                    "ARL_HEAP_WARMUP": str(min(args.warmup_seconds, minutes * 20.0)),
+                    "ARL_HEAP_EVERY": str(args.heap_every)})
     argv = [sys.executable, "-m", "arl_planner.apps.cli", "stack", "--mode", mode,
             "--scenario", args.scenario, "--policy", args.policy, "--seed", str(args.seed),
             "--episodes", str(EPISODE_LIMIT), "--domain-id", str(domain),
@@ -364,7 +382,22 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
             "recording": _recording(run_dir / "bag", mode,
                                     None if summary is None else summary.get("episodes")),
             "chunk_index": index,
+            **({"planner_heap": heap_summary(run_dir / "heap.jsonl")} if args.heap_probe else {}),
             "logs": str(log_dir)}
+
+
+def heap_summary(lines: Path, top: int = 10) -> dict[str, Any]:
+    """The heap probe's slopes (MB/h of RSS and of traced bytes) and what held most at last."""
+    if not lines.is_file():
+        return {"lines": 0}
+    rows = [json.loads(line) for line in lines.read_text().splitlines()]
+    t_h = np.array([r["t_s"] for r in rows]) / 3600.0
+    traced, traced_err = fit(t_h, np.array([r["traced_mb"] for r in rows]) * 2**20 / MB)
+    rss, rss_err = fit(t_h, np.array([r["rss_mb"] for r in rows]) * 2**20 / MB)
+    return {"lines": len(rows), "span_s": rows[-1]["t_s"],
+            "rss_mb_per_h": _r(rss), "rss_mb_per_h_stderr": _r(rss_err),
+            "traced_mb_per_h": _r(traced), "traced_mb_per_h_stderr": _r(traced_err),
+            "traced_mb_end": rows[-1]["traced_mb"], "top_held_at_end": rows[-1]["top"][:top]}
 
 
 def _recording(bag: Path, mode: str, stack_episodes: int | None) -> dict[str, Any]:
@@ -445,6 +478,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--domain-id", type=int, help="default: 10..99 from this pid")
     parser.add_argument("--goal-mb-per-h", type=float, default=GOAL_MB_PER_H)
+    parser.add_argument("--heap-probe", action="store_true",
+                        help="trace the planner's Python allocations (see the docstring)")
+    parser.add_argument("--heap-every", type=float, default=120.0,
+                        help="seconds between the heap probe's records")
     parser.add_argument("--out", type=Path,
                         help="keep the runs (bags, logs) here; default: a temporary "
                         "directory, removed at the end")
