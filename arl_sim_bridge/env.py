@@ -130,7 +130,8 @@ class ArlDrivingEnv(gym.Env):
         if result is not None:
             terms = result.reward
             info["reward_terms"] = {"progress": terms.progress, "driving": terms.driving,
-                                    "speed": terms.speed, "terminal": terms.terminal,
+                                    "speed": terms.speed, "smoothness": terms.smoothness,
+                                    "terminal": terms.terminal,
                                     "lateral_factor": terms.lateral_factor}
         return info
 

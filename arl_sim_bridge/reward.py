@@ -1,7 +1,8 @@
 """Reward and termination, as the paper's code ran them (docs/paper_notes.md).
 
-Dense: ``driving * progress * lateral_factor + speed * v / v_max``; a terminal outcome's reward
-replaces the dense one.
+Dense: ``driving * progress * lateral_factor + speed * v / v_max - steering_rate * |Δsteering|``
+(the last term is not the paper's: 0 unless a model asks for smooth steering); a terminal
+outcome's reward replaces the dense one.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ class RewardTerms:
     lateral_factor: float  # 1 without the lateral reward
     driving: float
     speed: float
+    smoothness: float      # -steering_rate * |Δsteering| (0 when the term is off)
     terminal: float
     total: float
 
@@ -30,7 +32,8 @@ def lateral_factor(lateral: float, lane_width: float) -> float:
 
 
 def step_reward(config: RewardConfig, *, progress: float, lateral: float, lane_width: float,
-                speed: float, max_speed: float, outcome: str | None) -> RewardTerms:
+                speed: float, max_speed: float, outcome: str | None,
+                steering_change: float = 0.0) -> RewardTerms:
     """Compute one step's reward.
 
     Args:
@@ -42,13 +45,16 @@ def step_reward(config: RewardConfig, *, progress: float, lateral: float, lane_w
         max_speed: Ego top speed [m/s].
         outcome: The terminal outcome reached this step, or None. A timeout is not terminal
             for the reward: it keeps the dense reward (the episode is truncated, not failed).
+        steering_change: This step's steering command less the previous step's (in [-2, 2]).
     """
     factor = lateral_factor(lateral, lane_width) if config.lateral else 1.0
     driving = config.driving * progress * factor
     speed_term = config.speed * speed / max_speed
+    smoothness = -config.steering_rate * abs(steering_change)
     if outcome is None or outcome == "timeout":
-        return RewardTerms(progress, factor, driving, speed_term, 0.0, driving + speed_term)
+        return RewardTerms(progress, factor, driving, speed_term, smoothness, 0.0,
+                           driving + speed_term + smoothness)
     if outcome not in OUTCOMES:
         raise ValueError(f"unknown outcome {outcome!r}, expected one of {OUTCOMES}")
     terminal = float(getattr(config, outcome))
-    return RewardTerms(progress, factor, driving, speed_term, terminal, terminal)
+    return RewardTerms(progress, factor, driving, speed_term, smoothness, terminal, terminal)

@@ -103,6 +103,7 @@ class RewardConfig(Config):
     driving: float = field(doc="c1: reward per metre of progress")
     speed: float = field(doc="c2: reward times v / v_max")
     lateral: bool = field(doc="multiply the driving term by the lateral factor")
+    steering_rate: float = field(doc="penalty per unit of |Δsteering| a step (0: off)", ge=0.0)
     success: float = field(doc="terminal reward on success")
     out_of_road: float = field(doc="terminal reward when leaving the road")
     crash_vehicle: float = field(doc="terminal reward on a crash with a vehicle")

@@ -158,6 +158,7 @@ class World:
     def step(self, action: np.ndarray) -> StepResult:
         """Apply ``[steering, throttle]`` (already validated, in [-1, 1]) for one control step."""
         # Joy axes are float32: the world applies exactly what the message carries.
+        previous_steering = float(self.command[0])
         self.command = np.asarray(action, dtype=np.float32).astype(float)
         ego_cfg = self.scenario.ego
         steering, throttle = self.command
@@ -194,7 +195,7 @@ class World:
         self.local = local or self.local
         terms = step_reward(self.scenario.reward, progress=progress, lateral=lateral,
                             lane_width=width, speed=self.ego.speed, max_speed=self.max_speed,
-                            outcome=outcome)
+                            outcome=outcome, steering_change=steering - previous_steering)
         self.outcome = outcome
         truncated = outcome == "timeout"
         return StepResult(terms, outcome, terminated=outcome is not None and not truncated,

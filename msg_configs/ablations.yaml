@@ -1,8 +1,9 @@
 # Ablations of the default policy's recipe (models/default.yaml): each reverts one of its
-# changes to the authors' setting (the paper recipe of msg_configs/models/m<k>.yaml), on a model
-# of our recipe, so that each is paired with that model on the same maps and seeds. `arl
-# reproduce --recipe ours --models m3 m3-penalty50 m3-stall30s m3-paper-td3 --seeds 1` trains
-# and evaluates them beside M3 (250k steps at the quarter budget).
+# changes to the authors' setting (the paper recipe of msg_configs/models/m<k>.yaml), or adds
+# one candidate change, on a model of our recipe, so that each is paired with that model on the
+# same maps and seeds. `arl reproduce --recipe ours --models m3 m3-penalty50 m3-stall30s
+# m3-paper-td3 m3-smooth --seeds 1` trains and evaluates them beside M3 (250k steps at the
+# quarter budget).
 # Each entry: model (m1-m4, the run it changes), description, and overrides merged into that
 # model's config after the recipe's own (any field of a model file).
 m3-penalty50:
@@ -22,3 +23,9 @@ m3-paper-td3:
   description: M3 of our recipe with the authors' TD3 (400-300 networks, batch 500, Adam 1e-3)
   overrides:
     td3: {hidden: [400, 300], batch_size: 500, lr: 0.001}
+m3-smooth:
+  model: m3
+  description: M3 of our recipe with a steering-rate penalty (1.0 per unit of |Δsteering|)
+  overrides:
+    scenario_overrides:
+      reward: {steering_rate: 1.0}

@@ -59,6 +59,7 @@ reward:
   driving: 1.0                # c1: per metre of progress along the reference lane
   speed: 0.1                  # c2: times v / v_max
   lateral: false              # multiply the driving term by clip(1 - 2|lat|/lane_width, 0, 1)
+  steering_rate: 0.0          # not the paper's: minus this times |steering - previous steering|
   success: 10.0
   out_of_road: -50.0
   crash_vehicle: -50.0

@@ -65,3 +65,26 @@ def test_configured_terminal_rewards_are_used():
 def test_unknown_outcome_is_refused():
     with pytest.raises(ValueError, match="unknown outcome 'crashed'"):
         _trajectory(REWARD, [(0.0, 0.0, 0.0, "crashed")])
+
+
+def test_the_steering_rate_term_is_off_by_default_and_costs_each_change_when_on():
+    assert REWARD.steering_rate == 0.0
+    (terms,) = [step_reward(REWARD, progress=1.0, lateral=0.0, lane_width=3.5, speed=0.0,
+                            max_speed=10.0, outcome=None, steering_change=1.5)]
+    assert terms.smoothness == 0.0 and terms.total == pytest.approx(1.0)
+    smooth = load_scenario("s1", {"reward": {"steering_rate": 0.5}}).reward
+    dense, crash = (step_reward(smooth, progress=1.0, lateral=0.0, lane_width=3.5, speed=0.0,
+                                max_speed=10.0, outcome=o, steering_change=-0.4)
+                    for o in (None, "crash_vehicle"))
+    assert dense.smoothness == pytest.approx(-0.2) and dense.total == pytest.approx(0.8)
+    assert crash.total == -50.0  # a terminal reward still replaces the dense one
+
+
+def test_the_world_charges_the_change_between_applied_commands():
+    from arl_sim_bridge.env import ArlDrivingEnv
+
+    env = ArlDrivingEnv("straight", overrides={"reward": {"steering_rate": 1.0}})
+    env.reset(seed=0)
+    charged = [env.step([steer, 0.2])[4]["reward_terms"]["smoothness"]
+               for steer in (0.1, -0.1, -0.1, 0.3)]
+    assert charged == pytest.approx([-0.1, -0.2, 0.0, -0.4], abs=1e-6)
