@@ -13,9 +13,13 @@ those of ``arl stack`` itself (its children are found by parent pid and ``-m <mo
 **Warm-up.** Samples from the first ``--warmup-seconds`` of a phase (default 300 s, at most a
 third of the phase) are left out of the fits: imports, DDS discovery, the policy load, torch's
 first allocations and the first retrain sessions the adapter asks for (Adam state, autograd
-buffers, malloc arenas) make RSS climb once at the start. The per-hour slopes are least-squares
-fits of the remaining samples (with their standard error); start/end are the first and last
-fitted samples. MB = 10^6 bytes.
+buffers, malloc arenas) make RSS climb once at the start. The planner's first session comes
+when the adapter first asks for one, which can be after the warm-up (it needs 256 transitions
+and a failure or a drop): its one-time allocations are a step of about 25 MB (``--heap-probe``
+shows them native: Python's traced heap stays flat), so the planner's fit starts at the later of
+the warm-up and its first session (``policy_version`` 1 in its status; ``first_session_s``).
+The per-hour slopes are least-squares fits of the remaining samples (with their standard
+error); start/end are the first and last fitted samples. MB = 10^6 bytes.
 
 **The replay buffer.** The planner's buffer is preallocated with ``np.zeros``, whose pages become
 resident only as transitions are written: 4 * (2 * state_dim + action_dim + 2) bytes each (488
@@ -325,6 +329,7 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
     stack = procs.children[STACK]
     pids[STACK] = stack.pid
     ended_early = False
+    first_session: float | None = None
     try:
         next_sample = start
         while (now := time.monotonic()) < start + duration:
@@ -337,6 +342,8 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
                     pids.update({n: p for n, p in children(stack.pid).items() if n not in pids})
                 t = now - start
                 buffer = int(status["buffer_size"]) if "buffer_size" in status else None
+                if first_session is None and status.get("policy_version", "0") != "0":
+                    first_session = t
                 for name, pid in pids.items():
                     if name in exited:
                         continue
@@ -361,8 +368,12 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
         if name not in pids:
             processes[name] = {"found": False}
             continue
+        planner = name == "arl_planner"
         processes[name] = {"pid": pids[name], **summarise_samples(
-            rows[name], warmup, buffer_bytes_each if name == "arl_planner" else None)}
+            rows[name], max(warmup, first_session or 0.0) if planner else warmup,
+            buffer_bytes_each if planner else None)}
+        if planner:
+            processes[name]["first_session_s"] = _r(first_session, 1)
         if name in exited:
             processes[name]["exited_at_s"] = exited[name]
     index = _chunk_index(run_dir / "bag", wall / 3600.0)
