@@ -59,15 +59,17 @@ the bridge's own counters, which its reports carry:
     python bench/soak.py --realtime-minutes 1 --lockstep-minutes 1 --warmup-seconds 20 \\
         --sample-seconds 2        # a smoke run, about 2.5 minutes
     python bench/soak.py --lockstep-minutes 0 --heap-probe --out DIR   # where the planner grows
+    python bench/soak.py --realtime-minutes 0 --heap-probe sim_bridge --out DIR
 
-**The heap probe** (``--heap-probe``): the planner runs with ``bench/heap_probe`` on its
-``PYTHONPATH``, whose ``sitecustomize`` traces its Python allocations (``tracemalloc``) from
-the end of the warm-up and writes, every ``--heap-every`` seconds, its RSS, the bytes traced
-(allocated since and still alive) and the tracebacks holding most (``<phase>/heap.jsonl``).
-The phase's ``planner_heap`` fits both: a traced slope near the RSS slope puts the growth in
+**The heap probe** (``--heap-probe [NODE]``, default ``arl_planner``): that node runs with
+``bench/heap_probe`` on its ``PYTHONPATH``, whose ``sitecustomize`` traces its Python
+allocations (``tracemalloc``) from the end of the warm-up and writes, every ``--heap-every``
+seconds, its RSS, the bytes traced (allocated since and still alive) and the tracebacks holding
+most (``<phase>/heap.jsonl``).
+The phase's ``heap_probe`` fits both: a traced slope near the RSS slope puts the growth in
 Python objects or numpy buffers (and names the lines); a traced slope near 0 puts it in native
-allocations (torch, the DDS libraries, the C heap). Tracing slows the planner's allocations
-and costs memory of its own: its RSS figures are not comparable with a run without the probe.
+allocations (torch, the DDS libraries, the C heap). Tracing slows the node's allocations and
+costs memory of its own: its RSS figures are not comparable with a run without the probe.
 """
 
 from __future__ import annotations
@@ -302,7 +304,7 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
     if args.heap_probe:
         env.update({"PYTHONPATH": os.pathsep.join(
                         [str(HEAP_PROBE), *filter(None, [env.get("PYTHONPATH")])]),
-                    "ARL_HEAP_MATCH": "arl_planner.ros.planner_node",
+                    "ARL_HEAP_MATCH": {n: m for m, n in MODULES.items()}[args.heap_probe],
                     "ARL_HEAP_DIR": str(run_dir),
                     "ARL_HEAP_WARMUP": str(min(args.warmup_seconds, minutes * 20.0)),
                     "ARL_HEAP_EVERY": str(args.heap_every)})
@@ -393,7 +395,8 @@ def run_phase(mode: str, minutes: float, args: argparse.Namespace, root: Path, d
             "recording": _recording(run_dir / "bag", mode,
                                     None if summary is None else summary.get("episodes")),
             "chunk_index": index,
-            **({"planner_heap": heap_summary(run_dir / "heap.jsonl")} if args.heap_probe else {}),
+            **({"heap_probe": {"node": args.heap_probe, **heap_summary(run_dir / "heap.jsonl")}}
+               if args.heap_probe else {}),
             "logs": str(log_dir)}
 
 
@@ -489,8 +492,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--domain-id", type=int, help="default: 10..99 from this pid")
     parser.add_argument("--goal-mb-per-h", type=float, default=GOAL_MB_PER_H)
-    parser.add_argument("--heap-probe", action="store_true",
-                        help="trace the planner's Python allocations (see the docstring)")
+    parser.add_argument("--heap-probe", nargs="?", const="arl_planner",
+                        choices=sorted(MODULES.values()), metavar="NODE",
+                        help="trace this node's Python allocations (default arl_planner; see "
+                             "the docstring)")
     parser.add_argument("--heap-every", type=float, default=120.0,
                         help="seconds between the heap probe's records")
     parser.add_argument("--out", type=Path,
