@@ -19,7 +19,9 @@ and a failure or a drop): its one-time allocations are a step of about 25 MB (``
 shows them native: Python's traced heap stays flat), so the planner's fit starts at the later of
 the warm-up and its first session (``policy_version`` 1 in its status; ``first_session_s``).
 The per-hour slopes are least-squares fits of the remaining samples (with their standard
-error); start/end are the first and last fitted samples. MB = 10^6 bytes.
+error); start/end are the first and last fitted samples; ``rss_mb_per_h_second_half`` fits the
+second half of them alone, which tells a plateau (flat there) from a slope. The goal is
+judged on the whole window. MB = 10^6 bytes.
 
 **The replay buffer.** The planner's buffer is preallocated with ``np.zeros``, whose pages become
 resident only as transitions are written: 4 * (2 * state_dim + action_dim + 2) bytes each (488
@@ -173,11 +175,15 @@ def summarise_samples(rows: list[tuple[float, int, int, int | None]], warmup_s: 
     rss = np.array([r[1] for r in kept], dtype=float) / MB
     fds = np.array([r[2] for r in kept], dtype=float)
     rss_slope, rss_err = fit(t_h, rss)
+    late = t_h >= (t_h[0] + t_h[-1]) / 2  # a plateau shows as a flat second half
+    late_slope, late_err = fit(t_h[late], rss[late])
     fd_slope, fd_err = fit(t_h, fds)
     out.update({"fitted_from_s": round(kept[0][0], 1), "fitted_to_s": round(kept[-1][0], 1),
                 "rss_mb_start": _r(rss[0], 2), "rss_mb_end": _r(rss[-1], 2),
                 "rss_mb_max": _r(float(rss.max()), 2),
                 "rss_mb_per_h": _r(rss_slope), "rss_mb_per_h_stderr": _r(rss_err),
+                "rss_mb_per_h_second_half": _r(late_slope),
+                "rss_mb_per_h_second_half_stderr": _r(late_err),
                 "fd_start": int(fds[0]), "fd_end": int(fds[-1]), "fd_max": int(fds.max()),
                 "fd_per_h": _r(fd_slope), "fd_per_h_stderr": _r(fd_err)})
     if buffer_bytes_each is not None:
