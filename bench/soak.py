@@ -412,8 +412,8 @@ def heap_summary(lines: Path, top: int = 10) -> dict[str, Any]:
         return {"lines": 0}
     rows = [json.loads(line) for line in lines.read_text().splitlines()]
     t_h = np.array([r["t_s"] for r in rows]) / 3600.0
-    traced, traced_err = fit(t_h, np.array([r["traced_mb"] for r in rows]) * 2**20 / MB)
-    rss, rss_err = fit(t_h, np.array([r["rss_mb"] for r in rows]) * 2**20 / MB)
+    traced, traced_err = fit(t_h, np.array([r["traced_mb"] for r in rows]))
+    rss, rss_err = fit(t_h, np.array([r["rss_mb"] for r in rows]))
     return {"lines": len(rows), "span_s": rows[-1]["t_s"],
             "rss_mb_per_h": _r(rss), "rss_mb_per_h_stderr": _r(rss_err),
             "traced_mb_per_h": _r(traced), "traced_mb_per_h_stderr": _r(traced_err),

@@ -1,4 +1,4 @@
-"""A heap probe for ``bench/planner_heap.py``: Python imports this file at start-up in every
+"""A heap probe for ``bench/soak.py --heap-probe``: Python imports this file at start-up in every
 process that has this folder on ``PYTHONPATH`` (the bench puts it there for the stack it starts,
 nowhere else). In the one process whose command line holds ``ARL_HEAP_MATCH`` (a module name)
 it starts a daemon thread that, after ``ARL_HEAP_WARMUP`` seconds, starts ``tracemalloc`` (so
@@ -23,9 +23,9 @@ if _MATCH and _MATCH in sys.orig_argv:
 
     _PAGE = os.sysconf("SC_PAGE_SIZE")
 
-    def _rss_mb() -> float:
+    def _rss_mb() -> float:  # MB = 10^6 bytes, as the soak's own samples
         with open("/proc/self/statm") as statm:
-            return int(statm.read().split()[1]) * _PAGE / 2**20
+            return int(statm.read().split()[1]) * _PAGE / 1e6
 
     def _snapshot() -> tracemalloc.Snapshot:
         return tracemalloc.take_snapshot().filter_traces([
@@ -41,7 +41,7 @@ if _MATCH and _MATCH in sys.orig_argv:
             snap = _snapshot()
             held = snap.statistics("traceback")
             line = {"t_s": round(time.monotonic() - start, 1), "rss_mb": round(_rss_mb(), 2),
-                    "traced_mb": round(sum(s.size for s in held) / 2**20, 3),
+                    "traced_mb": round(sum(s.size for s in held) / 1e6, 3),
                     "top": [{"size_kb": round(s.size / 1024, 1), "count": s.count,
                              "traceback": [f"{f.filename}:{f.lineno}"  # oldest call first
                                            for f in s.traceback]}
