@@ -29,3 +29,9 @@ m3-smooth:
   overrides:
     scenario_overrides:
       reward: {steering_rate: 1.0}
+m4-penalty50-smooth:
+  model: m4
+  description: M4 of our recipe with the authors' -50 terminal penalties and the steering-rate penalty (1.0), the default's candidate
+  overrides:
+    scenario_overrides:
+      reward: {out_of_road: -50.0, crash_vehicle: -50.0, crash_object: -50.0, steering_rate: 1.0}
