@@ -1,9 +1,9 @@
 # Ablations of the default policy's recipe (models/default.yaml): each reverts one of its
 # changes to the authors' setting (the paper recipe of msg_configs/models/m<k>.yaml), or adds
-# one candidate change, on a model of our recipe, so that each is paired with that model on the
+# candidate changes, on a model of our recipe, so that each is paired with that model on the
 # same maps and seeds. `arl reproduce --recipe ours --models m3 m3-penalty50 m3-stall30s
-# m3-paper-td3 m3-smooth --seeds 1` trains and evaluates them beside M3 (250k steps at the
-# quarter budget).
+# m3-paper-td3 m3-smooth --seeds 1` trains and evaluates the M3 ones beside M3 (250k steps at
+# the quarter budget); `--models m4 m4-penalty50-smooth` the M4 one beside M4 (500k).
 # Each entry: model (m1-m4, the run it changes), description, and overrides merged into that
 # model's config after the recipe's own (any field of a model file).
 m3-penalty50:

@@ -11,7 +11,7 @@ planner loads) and the paper's four models (the best seed of each, ``docs/result
 wins over a directory of that name in the working directory; write ``./m1`` for that."""
 DEFAULT_POLICY = POLICIES / "default"
 ALIASES = {"m4": "default"}
-"""Shipped names that are another's directory: the default policy is M4 of our recipe, seed 0
+"""Shipped names that are another's directory: the default policy is M4 of our recipe, seed 1
 (docs/results.md)."""
 
 
