@@ -303,8 +303,16 @@ def format_markdown(table: dict[str, Any], budget: str, recipe: str, episodes: i
     return "\n".join(lines) + "\n"
 
 
+def success_interval(row: dict[str, Any]) -> tuple[float, float]:
+    """The error bar of one success rate: the seed means' range, or the Wilson interval of a
+    single seed."""
+    low, high = row["success_seed_range"] if row["seeds"] > 1 else row["success_ci95"]
+    return float(low), float(high)
+
+
 def plot_success(table: dict[str, Any], path: Path) -> Path:
-    """Grouped bars of the success rate per scenario, one bar per driver (the paper's style)."""
+    """Grouped bars of the success rate per scenario, one bar per driver (the paper's style),
+    with the range of the seed means as error bars (the 95 % Wilson interval for one seed)."""
     plt = pyplot()
 
     rows = table["rows"]
@@ -313,12 +321,15 @@ def plot_success(table: dict[str, Any], path: Path) -> Path:
     x = np.arange(len(SCENARIOS))
     for i, (name, row) in enumerate(rows.items()):
         values = [100 * row[s]["success"] for s in SCENARIOS]
-        ax.bar(x + i * width, values, width, label=name)
+        low, high = zip(*(success_interval(row[s]) for s in SCENARIOS))
+        ax.bar(x + i * width, values, width, label=name,
+               yerr=100 * np.abs(np.array([low, high]) - np.array(values) / 100),
+               error_kw={"elinewidth": 0.8, "capsize": 1.5})
     ax.set_xticks(x + 0.4 - width / 2, [s.upper() for s in SCENARIOS])
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 100)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(ncol=4, fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

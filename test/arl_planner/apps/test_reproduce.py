@@ -91,6 +91,14 @@ def test_seed_counts_per_model():
         repro.seeds_per_model(0, ["m1"])
 
 
+def test_the_success_bars_span_the_seed_range_or_one_seeds_wilson_interval():
+    one = {"seeds": 1, "success": 0.5, "success_seed_range": [0.5, 0.5],
+           "success_ci95": [0.43, 0.57]}
+    two = {"seeds": 2, "success": 0.5, "success_seed_range": [0.3, 0.7], "success_ci95": None}
+    assert repro.success_interval(one) == (0.43, 0.57)
+    assert repro.success_interval(two) == (0.3, 0.7)
+
+
 def test_cli_reads_seed_counts(capsys):
     with pytest.raises(SystemExit):
         main(["reproduce", "--seeds", "m1=two"])
