@@ -320,10 +320,10 @@ def plot_success(table: dict[str, Any], path: Path) -> Path:
     width = 0.8 / max(len(rows), 1)
     x = np.arange(len(SCENARIOS))
     for i, (name, row) in enumerate(rows.items()):
-        values = [100 * row[s]["success"] for s in SCENARIOS]
-        low, high = zip(*(success_interval(row[s]) for s in SCENARIOS))
-        ax.bar(x + i * width, values, width, label=name,
-               yerr=100 * np.abs(np.array([low, high]) - np.array(values) / 100),
+        values = np.array([row[s]["success"] for s in SCENARIOS])
+        bounds = np.array([success_interval(row[s]) for s in SCENARIOS]).T  # (low, high) x S
+        ax.bar(x + i * width, 100 * values, width, label=name,
+               yerr=100 * np.abs(bounds - values),
                error_kw={"elinewidth": 0.8, "capsize": 1.5})
     ax.set_xticks(x + 0.4 - width / 2, [s.upper() for s in SCENARIOS])
     ax.set_ylabel("success rate (%)")
