@@ -236,6 +236,16 @@ def _bag_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ship(args: argparse.Namespace) -> int:
+    """Make a checkpoint one of the shipped policies, in its deployment mode."""
+    from arl_planner.apps.ship import ship_policy
+
+    reports = {mode: path for mode, path in (("static", args.eval_static),
+                                              ("adaptive", args.eval_adaptive)) if path}
+    print(ship_policy(args.checkpoint, args.name, mode=args.mode, reports=reports))
+    return 0
+
+
 def _retrain(args: argparse.Namespace) -> int:
     """Force a training session on the planner and print its result."""
     from arl_planner.apps.stack import retrain
@@ -442,6 +452,18 @@ def build_parser() -> argparse.ArgumentParser:
     retrain.add_argument("--namespace", default="", metavar="NS",
                          help="the stack's ROS namespace (arl stack --namespace / --stacks)")
     retrain.set_defaults(func=_retrain)
+
+    ship = sub.add_parser("ship", help="make a trained checkpoint a shipped policy "
+                          "(arl_planner/policies/NAME), deployed in the given mode")
+    ship.add_argument("checkpoint", type=Path, help="TD3 checkpoint directory")
+    ship.add_argument("name", help="shipped name: 'default', 'm1' ... 'm4'")
+    ship.add_argument("--mode", choices=("static", "adaptive"), required=True,
+                      help="what arl eval runs it as unless told --static / --adaptive")
+    ship.add_argument("--eval-static", type=Path, metavar="JSON",
+                      help="its static `arl eval --json` report, shipped beside it")
+    ship.add_argument("--eval-adaptive", type=Path, metavar="JSON",
+                      help="its adaptive `arl eval --json` report, shipped beside it")
+    ship.set_defaults(func=_ship)
     return parser
 
 

@@ -230,14 +230,14 @@ def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
                                        progress=progress)])
 
 
-def trains_adaptively(policy: str | Path) -> bool:
-    """Whether ``policy`` is a checkpoint of a model trained to run adaptively (its model's
-    ``training: adaptive``, as the paper's M3 and M4): what ``arl eval`` and the stack run it as
-    unless told ``--static``."""
+def deploys_adaptively(policy: str | Path) -> bool:
+    """Whether ``policy`` runs with the adaptive module unless told ``--static``: the mode it
+    was shipped in (``arl ship``'s ``deployment``), else its model's ``training`` (``adaptive``
+    for the paper's M3 and M4)."""
     if isinstance(policy, str) and policy in RULE_DRIVERS:
         return False
-    info = read_policy_info(resolve_policy(policy), expected_layout_hash=None)
-    return info.metadata.get("training") == "adaptive"
+    metadata = read_policy_info(resolve_policy(policy), expected_layout_hash=None).metadata
+    return metadata.get("deployment", metadata.get("training")) == "adaptive"
 
 
 def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
@@ -245,7 +245,7 @@ def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
              workers: int = 1, ray_address: str | None = None, chunk: int | None = None,
              threads: int | None = None) -> dict[str, Any]:
     """Evaluate ``policy`` (see :func:`make_driver`) on each scenario for ``episodes`` held-out
-    maps, with the adaptive module when ``adaptive`` (default: :func:`trains_adaptively`).
+    maps, with the adaptive module when ``adaptive`` (default: :func:`deploys_adaptively`).
 
     With ``workers`` 1 and no ``ray_address`` the episodes run here, one after another (Ray is
     not imported). Otherwise they run on Ray (:func:`arl_planner.apps.distributed.evaluate_sweep`):
@@ -266,7 +266,7 @@ def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
     if episodes <= 0:
         raise ValueError(f"episodes is {episodes}, expected a positive number")
     if adaptive is None:
-        adaptive = trains_adaptively(policy)
+        adaptive = deploys_adaptively(policy)
     if workers != 1 or ray_address is not None:
         from arl_planner.apps.distributed import EvalJob, evaluate_sweep
 

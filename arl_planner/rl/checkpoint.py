@@ -32,7 +32,7 @@ CHECKPOINT_FORMAT_VERSION = 1
 POLICY_FILE = "policy.json"
 OPTIM_FILE = "optim.safetensors"
 _ADAM_TENSORS = ("exp_avg", "exp_avg_sq")
-_AGENT_FILES = (POLICY_FILE, *(f"{n}.safetensors" for n in NETWORK_FILES), OPTIM_FILE)
+AGENT_FILES = (POLICY_FILE, *(f"{n}.safetensors" for n in NETWORK_FILES), OPTIM_FILE)
 _REQUIRED_METADATA = {
     "observation_layout_hash": str, "train_avg_reward": float, "steps_trained": int,
 }
@@ -165,7 +165,7 @@ def load_agent(
         CheckpointError: naming the missing file, bad key, tensor or hash.
     """
     path = Path(directory)
-    _require_files(path, _AGENT_FILES)
+    _require_files(path, AGENT_FILES)
     info, optim_steps = _read_policy(path, expected_layout_hash)
     return _build_agent(path, info, optim_steps, device), info
 
@@ -284,7 +284,7 @@ def load_trainable(directory: str | os.PathLike[str], *,
     """
     layout = layout or default_layout()
     path = Path(directory)
-    _require_files(path, _AGENT_FILES)
+    _require_files(path, AGENT_FILES)
     info, optim_steps = _read_policy(path, layout.layout_hash)
     _check_dims(info, layout, path)
     return _build_agent(path, info, optim_steps, device), info

@@ -5,9 +5,10 @@ import json
 import pytest
 
 from arl_planner.apps.cli import main
-from arl_planner.apps.evaluation import evaluate, format_table
+from arl_planner.apps.evaluation import deploys_adaptively, evaluate, format_table
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.model_variants import load_model
+from arl_planner.apps.ship import ship_policy
 from arl_planner.rl.td3 import TD3
 
 
@@ -103,3 +104,41 @@ def test_cli_reports_bad_input(tmp_path, capsys):
     assert "no checkpoint directory" in capsys.readouterr().err
     assert main(["train", "--model", "m9"]) == 2
     assert "unknown model 'm9'" in capsys.readouterr().err
+
+
+def test_ship_makes_a_checkpoint_a_shipped_policy_in_its_mode(run, tmp_path):
+    root, _, _ = run
+    last = root / "out" / "last"
+    report = tmp_path / "static.json"
+    report.write_text(json.dumps({"adaptive": False, "scenarios": {"s1": {}}}))
+    (tmp_path / "m3").mkdir()
+    (tmp_path / "m3" / "stale.json").write_text("{}")  # the policy it replaces
+    shipped = ship_policy(last, "m3", mode="static", reports={"static": report}, root=tmp_path)
+    assert deploys_adaptively(last) and not deploys_adaptively(shipped)  # the model is adaptive
+    assert sorted(p.name for p in shipped.iterdir()) == sorted(
+        [p.name for p in last.iterdir()] + ["eval_static.json"])
+    assert json.loads((shipped / "eval_static.json").read_text())["adaptive"] is False
+    TD3.load(shipped, expected_layout_hash=None)  # trainable: the adaptive mode needs it all
+
+
+def test_cli_ship_names_a_missing_checkpoint(tmp_path, capsys):
+    assert main(["ship", str(tmp_path / "none"), "m3", "--mode", "static"]) == 2
+    assert f"checkpoint directory {tmp_path / 'none'} does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("name", "mode", "report", "match"), [
+    ("m9", "static", None, r"policy name 'm9' is not a shipped name"),
+    ("m3", "fast", None, r"mode 'fast' is unknown"),
+    ("m3", "static", {"adaptive": True, "scenarios": {}}, r"is of adaptive=True, given as the "
+     r"static evaluation"),
+    ("m3", "static", {"episodes": 2}, r"has no 'scenarios'"),
+])
+def test_ship_refuses_bad_input_by_name(run, tmp_path, name, mode, report, match):
+    root, _, _ = run
+    reports = {}
+    if report is not None:
+        (tmp_path / "r.json").write_text(json.dumps(report))
+        reports = {"static": tmp_path / "r.json"}
+    with pytest.raises(ValueError, match=match):
+        ship_policy(root / "out" / "last", name, mode=mode, reports=reports, root=tmp_path)
+    assert not (tmp_path / "m3").exists()
