@@ -10,9 +10,6 @@ SHIPPED = ("default", "m1", "m2", "m3", "m4")
 planner loads) and the paper's four models (the best seed of each, ``docs/results.md``). A name
 wins over a directory of that name in the working directory; write ``./m1`` for that."""
 DEFAULT_POLICY = POLICIES / "default"
-ALIASES = {"m4": "default"}
-"""Shipped names that are another's directory: the default policy is M4 of our recipe, seed 1
-(docs/results.md)."""
 
 
 def resolve_policy(policy: str | Path) -> Path:
@@ -22,7 +19,7 @@ def resolve_policy(policy: str | Path) -> Path:
         FileNotFoundError: If the directory does not exist, or the name is not shipped here.
     """
     name = str(policy)
-    path = POLICIES / ALIASES.get(name, name) if name in SHIPPED else Path(policy)
+    path = POLICIES / name if name in SHIPPED else Path(policy)
     if not path.is_dir():
         if name in SHIPPED:
             present = [n for n in SHIPPED if (POLICIES / n).is_dir()]

@@ -10,7 +10,7 @@ from arl_planner.rl.policy import DEFAULT_POLICY, resolve_policy
 
 def test_names_resolve_to_the_shipped_policies_and_directories_to_themselves(tmp_path: Path):
     assert resolve_policy("default") == DEFAULT_POLICY
-    assert resolve_policy("m4") == DEFAULT_POLICY  # the default is M4 of our recipe
+    assert resolve_policy("m4") == policy.POLICIES / "m4"
     assert (DEFAULT_POLICY / "policy.json").is_file()
     assert resolve_policy(tmp_path) == tmp_path
     assert resolve_policy(str(tmp_path)) == tmp_path
@@ -24,8 +24,7 @@ def test_a_missing_policy_is_named(tmp_path: Path, monkeypatch):
         resolve_policy("m2")
 
 
-SHIPPED_HERE = [n for n in policy.SHIPPED
-                if (policy.POLICIES / policy.ALIASES.get(n, n)).is_dir()]
+SHIPPED_HERE = [n for n in policy.SHIPPED if (policy.POLICIES / n).is_dir()]
 
 
 @pytest.mark.parametrize("name", SHIPPED_HERE)
