@@ -1,15 +1,19 @@
-# The default policy shipped in arl_planner/default_policy: model 4 at a quarter of the paper's
-# budget (500k steps on the S1-S5 mixture, lateral reward, adaptive at evaluation; about 70
-# minutes on one CPU core) with these changes, each found necessary on this budget. `arl
-# reproduce --recipe ours` trains all four models with them; its M4 is this run, names aside.
-# - MetaDrive's default terminal penalty of -5 instead of the authors' -50: with -50, TD3 on
-#   small budgets settles on standing still (a parked car earns 0, one that has not yet
-#   learned to steer earns less);
+# Our recipe: `arl reproduce --recipe ours` trains all four models with this file's training
+# changes (scenario_overrides, td3) and keeps each model's own steps, lateral reward and mode;
+# `arl train --model default` trains this file as it stands (model 4 at a quarter of the
+# paper's budget: 500k steps on the S1-S5 mixture, lateral reward, adaptive at evaluation).
+# The shipped default policy (arl_planner/policies/default) is this recipe's M3 with the
+# authors' -50 penalties (the m3-penalty50 ablation of msg_configs/ablations.yaml), deployed
+# static: docs/results.md. The changes against the authors' recipe, each measured by an ablation:
+# - MetaDrive's default terminal penalty of -5 instead of the authors' -50: with -50, TD3 stood
+#   still for its first 140k steps (a parked car earns 0, one that has not yet learned to steer
+#   earns less), then learned a better static driver (m3-penalty50) and a worse adaptive one;
+#   kept at -5 so that the table's four models stay one recipe;
 # - training episodes time out after 10 s standing still, so the budget is not spent parked
-#   (a timeout truncates, it does not change the return being learned);
+#   (a timeout truncates, it does not change the return being learned; m3-stall30s, the
+#   paper's 30 s, drives worse);
 # - 256-256 networks, batch 256 and Adam at 3e-4 (Fujimoto's later defaults): about four
-#   times the updates per CPU second of 400-300 / 500, and the 400-300 actor at 1e-3 saturated
-#   its tanh on S1 within 20k steps and stopped improving.
+#   times the updates per CPU second of 400-300 / 500 (m3-paper-td3 is the authors' TD3).
 name: default
 description: m4 recipe at 500k steps, -5 terminal penalties, stall timeout, 256-256 nets
 training: adaptive
