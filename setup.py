@@ -29,7 +29,7 @@ setup(
         *_tree("msg_configs"),
         *_tree("launch"),
     ],
-    package_data={PACKAGE: ["policies/*/*"]},
+    package_data={PACKAGE: ["policies/*/*", "REVISION"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="ARL maintainers",

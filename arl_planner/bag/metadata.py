@@ -35,14 +35,26 @@ WEIGHTS = "actor.safetensors"
 """The file of a checkpoint whose hash names the policy (the actor: what drives)."""
 
 
+REVISION_FILE = Path(__file__).resolve().parents[1] / "REVISION"
+"""``git archive`` writes the archived commit into it (``export-subst`` in .gitattributes), so a
+snapshot of the tree outside git still knows its revision."""
+
+
 def git_revision() -> str:
-    """The source tree's git revision (short), or ``unknown``."""
+    """The source tree's git revision (short): from git, else from a ``git archive`` snapshot's
+    :data:`REVISION_FILE`, else ``unknown``."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                              text=True, timeout=5, cwd=Path(__file__).parent, check=False)
+        revision = out.stdout.strip()
     except (OSError, subprocess.TimeoutExpired):
-        return "unknown"
-    return out.stdout.strip() or "unknown"
+        revision = ""
+    if not revision:
+        try:
+            revision = REVISION_FILE.read_text(encoding="utf-8").strip()
+        except OSError:
+            revision = ""
+    return revision if revision and not revision.startswith("$Format") else "unknown"
 
 
 def policy_identity(policy: str) -> tuple[str, str]:

@@ -7,6 +7,7 @@ import hashlib
 import itertools
 import json
 import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ from arl_planner.bag.bag_eval import (
     success_trend,
     version_runs,
 )
+from arl_planner.bag import metadata
 from arl_planner.bag.metadata import RUN_RECORD, VERSIONS_RECORD, RunMetadata, git_revision
 from arl_planner.contract.topics import default_topics
 from arl_planner.rl.metrics import summarise
@@ -274,3 +276,23 @@ def test_not_a_bag_is_refused(tmp_path: Path) -> None:
     scan = open_bag(tmp_path)
     assert list(iter_messages(scan)) == [] and "damaged or cut short" in scan.stopped
     shutil.rmtree(tmp_path)
+
+
+def test_a_git_archive_snapshot_knows_its_revision(tmp_path, monkeypatch) -> None:
+    # The long runs train from `git archive HEAD` snapshots, outside any git checkout.
+    root = Path(__file__).resolve().parents[3]
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, check=True,
+                          capture_output=True, text=True).stdout.strip()
+    archive = subprocess.run(["git", "archive", "HEAD", "arl_planner/REVISION"], cwd=root,
+                             check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(tmp_path)], input=archive, check=True)
+    assert git_revision() == head
+
+    def no_git(*args, **kwargs):
+        raise FileNotFoundError("git")
+
+    monkeypatch.setattr(metadata.subprocess, "run", no_git)
+    monkeypatch.setattr(metadata, "REVISION_FILE", tmp_path / "arl_planner" / "REVISION")
+    assert git_revision() == head
+    monkeypatch.setattr(metadata, "REVISION_FILE", root / "arl_planner" / "REVISION")
+    assert git_revision() == "unknown"  # a checkout's file is the unfilled placeholder
