@@ -1,11 +1,12 @@
-# Ablations of the default policy's recipe (models/default.yaml): each reverts one of its
+# Ablations of our recipe (models/default.yaml): each reverts one of its
 # changes to the authors' setting (the paper recipe of msg_configs/models/m<k>.yaml), or adds
 # candidate changes, on a model of our recipe, so that each is paired with that model on the
 # same maps and seeds. `arl reproduce --recipe ours --models m3 m3-penalty50 m3-stall30s
 # m3-paper-td3 m3-smooth --seeds 1` trains and evaluates the M3 ones beside M3 (250k steps at
 # the quarter budget); `--models m4 m4-penalty50-smooth` the M4 one beside M4 (500k).
 # Each entry: model (m1-m4, the run it changes), description, and overrides merged into that
-# model's config after the recipe's own (any field of a model file).
+# model's config after the recipe's own (any field of a model file). The shipped default
+# policy is the m3-penalty50 run, static (docs/results.md).
 m3-penalty50:
   model: m3
   description: M3 of our recipe with the authors' -50 terminal penalties
@@ -31,7 +32,7 @@ m3-smooth:
       reward: {steering_rate: 1.0}
 m4-penalty50-smooth:
   model: m4
-  description: M4 of our recipe with the authors' -50 terminal penalties and the steering-rate penalty (1.0), the default's candidate
+  description: M4 of our recipe with the authors' -50 terminal penalties and the steering-rate penalty (1.0), a smoother default's candidate
   overrides:
     scenario_overrides:
       reward: {out_of_road: -50.0, crash_vehicle: -50.0, crash_object: -50.0, steering_rate: 1.0}
