@@ -15,12 +15,13 @@ $(STAMP): requirements.txt requirements-dev.txt constraints.txt setup.py
 
 venv: $(STAMP)
 
-# The whole stack over DDS on S1 with the default policy (episode outcomes and a summary),
+# The whole stack over DDS on S1 with the default policy and the adapter (--adapter: the default
+# policy ships static, so arl stack leaves the adapter out unless asked; episode outcomes and a summary),
 # recorded to bags/demo-<time>; the bag evaluated offline (out/bag_eval/demo-<time>/*.png);
 # then one episode rendered to out/demo.gif, and the bag's first episode to out/demo_bag.mp4.
 DEMO_RUN := demo-$(shell date -u +%Y%m%d-%H%M%S)
 demo: venv
-	$(VENV)/bin/arl stack --scenario s1 --episodes 3 --policy default --run $(DEMO_RUN)
+	$(VENV)/bin/arl stack --scenario s1 --episodes 3 --policy default --adapter --run $(DEMO_RUN)
 	$(VENV)/bin/arl bag eval bags/$(DEMO_RUN) --policy default
 	$(VENV)/bin/arl demo --scenario s1 --policy default --gif out/demo.gif
 	$(VENV)/bin/arl bag render bags/$(DEMO_RUN) --out out/demo_bag.mp4

@@ -146,12 +146,14 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _stack(args: argparse.Namespace) -> int:
     """Run the bridge, planner and adapter nodes together and summarise the episodes."""
+    from arl_planner.apps.evaluation import deploys_adaptively
     from arl_planner.apps.stack import StackOptions, isolated_domain_id, run_stack, split_stacks
 
     domain = isolated_domain_id() if args.domain_id is None else args.domain_id
+    adapter = deploys_adaptively(args.policy) if args.adapter is None else args.adapter
     options = StackOptions(scenario=args.scenario, policy=args.policy, episodes=args.episodes,
                            seed=args.seed, mode=args.mode, domain_id=domain,
-                           with_adapter=not args.no_adapter, record=not args.no_record,
+                           with_adapter=adapter, record=not args.no_record,
                            bag_dir=args.bag_dir, **({"run": args.run} if args.run else {}),
                            foxglove=args.foxglove, foxglove_host=args.foxglove_host,
                            namespace=args.namespace, stacks=args.stacks)
@@ -383,7 +385,13 @@ def build_parser() -> argparse.ArgumentParser:
     stack.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
     stack.add_argument("--domain-id", type=int,
                        help="ROS_DOMAIN_ID (default: an isolated one from the process id)")
-    stack.add_argument("--no-adapter", action="store_true", help="do not start the adapter")
+    adapter = stack.add_mutually_exclusive_group()
+    adapter.add_argument("--adapter", action="store_true", default=None,
+                         help="start the adapter, which retrains the planner online (the "
+                              "default for a policy deployed adaptively, as M3 and M4)")
+    adapter.add_argument("--no-adapter", dest="adapter", action="store_false",
+                         help="do not start the adapter (the default for a policy deployed "
+                              "static, as M1, M2 and the default policy)")
     stack.add_argument("--log-dir", type=Path, help="write each node's output to <node>.log")
     stack.add_argument("--no-record", action="store_true", help="do not record a bag")
     stack.add_argument("--bag-dir", type=Path, default=Path("bags"), help="where bags go")

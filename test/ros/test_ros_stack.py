@@ -173,6 +173,8 @@ def test_arl_stack_runs_episodes_and_stops_cleanly(checkpoint, ros_domain, tmp_p
     assert summary["metrics"]["episodes"] == 2, summary["metrics"]  # no step report lost
     assert Path(summary["bag"]).parent == tmp_path
     assert set(summary["exit_codes"].values()) == {0}, summary
+    # The checkpoint is of no adaptive model: no adapter unless asked (--adapter).
+    assert set(summary["exit_codes"]) == {"arl_recorder", "sim_bridge", "arl_planner"}, summary
     assert result.stdout.count("episode ") == 2
 
 
@@ -236,7 +238,7 @@ def test_after_kill_9_of_arl_stack_its_children_stop_and_the_bag_is_finalised(
     stack = subprocess.Popen(
         [sys.executable, "-m", "arl_planner.apps.cli", "stack", "--scenario", "straight",
          "--policy", str(checkpoint), "--episodes", "100000", "--domain-id", str(ros_domain),
-         "--log-dir", str(tmp_path), "--bag-dir", str(tmp_path), "--run", "run"],
+         "--log-dir", str(tmp_path), "--bag-dir", str(tmp_path), "--run", "run", "--adapter"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         assert stack.stdout.readline()  # its banner, once the nodes are being started
