@@ -13,7 +13,8 @@
 #   (a timeout truncates, it does not change the return being learned; m3-stall30s, the
 #   paper's 30 s, drives worse);
 # - 256-256 networks, batch 256 and Adam at 3e-4 (Fujimoto's later defaults): about four
-#   times the updates per CPU second of 400-300 / 500 (m3-paper-td3 is the authors' TD3).
+#   times the updates per CPU second of 400-300 / 500; with the authors' TD3 (m3-paper-td3)
+#   our recipe's M3 stood still for all its 250k steps.
 name: default
 description: m4 recipe at 500k steps, -5 terminal penalties, stall timeout, 256-256 nets
 training: adaptive
