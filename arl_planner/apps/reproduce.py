@@ -316,13 +316,14 @@ def plot_success(table: dict[str, Any], path: Path) -> Path:
     plt = pyplot()
 
     rows = table["rows"]
+    colors = plt.get_cmap("tab20")  # a model's static and adaptive rows: one hue, dark and light
     fig, ax = plt.subplots(figsize=(12, 4.5))
     width = 0.8 / max(len(rows), 1)
     x = np.arange(len(SCENARIOS))
     for i, (name, row) in enumerate(rows.items()):
         values = np.array([row[s]["success"] for s in SCENARIOS])
         bounds = np.array([success_interval(row[s]) for s in SCENARIOS]).T  # (low, high) x S
-        ax.bar(x + i * width, 100 * values, width, label=name,
+        ax.bar(x + i * width, 100 * values, width, label=name, color=colors(i % colors.N),
                yerr=100 * np.abs(bounds - values),
                error_kw={"elinewidth": 0.8, "capsize": 1.5})
     ax.set_xticks(x + 0.4 - width / 2, [s.upper() for s in SCENARIOS])
