@@ -7,7 +7,8 @@
 # static: docs/results.md. The changes against the authors' recipe, each measured by an ablation:
 # - MetaDrive's default terminal penalty of -5 instead of the authors' -50: with -50, TD3 stood
 #   still for its first 140k steps (a parked car earns 0, one that has not yet learned to steer
-#   earns less), then learned a better static driver (m3-penalty50) and a worse adaptive one;
+#   earns less), then learned a better static driver (m3-penalty50 seed 0; its seed 1 drives
+#   worse than M3) and a worse adaptive one;
 #   kept at -5 so that the table's four models stay one recipe;
 # - training episodes time out after 10 s standing still, so the budget is not spent parked
 #   (a timeout truncates, it does not change the return being learned; m3-stall30s, the
