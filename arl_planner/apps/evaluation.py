@@ -45,6 +45,8 @@ from arl_sim_bridge.world import World
 
 ADAPTIVE_BUFFER = 200_000
 RULE_DRIVERS = ("baseline", "expert")  # drivers by name; anything else names a checkpoint
+MODES = ("static", "adaptive")
+"""How a checkpoint is evaluated: as it is, or with the adaptive module."""
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from arl_planner.apps.evaluation import RULE_DRIVERS
+from arl_planner.apps.evaluation import MODES, RULE_DRIVERS
 from arl_planner.apps.model_variants import ModelConfig, load_model
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.config import Config, config_dir, field, from_dict, load_yaml, merge
@@ -51,7 +51,6 @@ RECIPES = ("paper", "ours")
 OURS_FIELDS = ("scenario_overrides", "eval_freq", "td3")
 """The fields the ``ours`` recipe takes from the default policy's model file."""
 SCENARIOS = ("s1", "s2", "s3", "s4", "s5")
-MODES = ("static", "adaptive")
 CHECKPOINT = "last"
 """The checkpoint of a run that is evaluated: its final policy, as the paper's."""
 PAPER_SUCCESS = {  # the paper's reported success rates (%); None where it gives none

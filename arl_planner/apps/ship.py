@@ -16,10 +16,10 @@ import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
+from arl_planner.apps.evaluation import MODES
 from arl_planner.rl.checkpoint import AGENT_FILES, POLICY_FILE, load_trainable
 from arl_planner.rl.policy import POLICIES, SHIPPED
 
-MODES = ("static", "adaptive")
 DEPLOYMENT_KEY = "deployment"
 """policy.json metadata key: the mode a shipped policy runs in by default."""
 
