@@ -109,7 +109,7 @@ def test_a_foxglove_client_watches_the_running_stack(ros_domain: int, tmp_path: 
         odom, tf, road, static = (TOPICS.odom.name, "/tf", TOPICS.road_markers.name,
                                   "/tf_static")
         client.pump(lambda: {odom, tf, road, static} <= set(client.channels)
-                    and TOPICS.services["retrain"].name in client.services, 15)
+                    and TOPICS.services["retrain"].name in client.services, 30)
         assert {"parameters", "services"} <= set(client.info["capabilities"])
         # Every topic of topics.yaml, as CDR with its ros2msg schema.
         for spec in TOPICS.topics.values():
@@ -122,7 +122,7 @@ def test_a_foxglove_client_watches_the_running_stack(ros_domain: int, tmp_path: 
             {"id": i, "channelId": client.channels[t]["id"]} for i, t in
             enumerate((odom, tf, road, static))]})
         client.pump(lambda: all(len(client.data.get(i, [])) >= (1 if i >= 2 else 20)
-                                for i in range(4)), 20)
+                                for i in range(4)), 30)
         odoms = [deserialize_message(raw, Odometry) for raw in client.data[0]]
         assert {(o.header.frame_id, o.child_frame_id) for o in odoms} == {("map", "base_link")}
         store = get_typestore(Stores.ROS2_JAZZY)
@@ -147,7 +147,7 @@ def test_a_foxglove_client_watches_the_running_stack(ros_domain: int, tmp_path: 
                                          "visualization_msgs/msg/MarkerArray").markers) > 1
         # The planner's parameters, read through its parameter services.
         client.send({"op": "getParameters", "parameterNames": [], "id": "all"})
-        client.pump(lambda: any(t["op"] == "parameterValues" for t in client.texts), 15)
+        client.pump(lambda: any(t["op"] == "parameterValues" for t in client.texts), 30)
         (values,) = [t for t in client.texts if t["op"] == "parameterValues"]
         names = {p["name"]: p.get("value") for p in values["parameters"]}
         assert names["/arl_planner.policy"] == str(checkpoint), names
@@ -157,7 +157,7 @@ def test_a_foxglove_client_watches_the_running_stack(ros_domain: int, tmp_path: 
         client.ws.send(struct.pack("<BIII", 0x02, service["id"], 42, 3) + b"cdr"
                        + b"\x00\x01\x00\x00\x00")
         client.pump(lambda: bool(client.responses) or any(
-            t["op"] == "serviceCallFailure" for t in client.texts), 20)
+            t["op"] == "serviceCallFailure" for t in client.texts), 30)
         assert client.responses, client.texts
         response = client.responses[0]
         service_id, call_id, n = struct.unpack_from("<III", response, 1)

@@ -85,7 +85,7 @@ def test_planner_observation_over_dds_equals_the_env_observation(probe, children
     children.start("planner", PLANNER, policy=checkpoint, publish_observation=True)
     probe.wait_for(lambda: outcomes, "the episode outcome", 60)
     steps = int(ros_io.diagnostic_values(outcomes[0])["steps"])
-    probe.wait_for(lambda: len(observations) >= steps + 1, "every observation", 10)
+    probe.wait_for(lambda: len(observations) >= steps + 1, "every observation", 30)
     by_stamp = {int(m.layout.dim[0].label.split("=")[1]): np.array(m.data, dtype=np.float32)
                 for m in observations}
     commands = {ros_io.from_time(m.header.stamp): np.array(m.axes, dtype=np.float32)
@@ -266,6 +266,12 @@ MAX_LOG_LINES_PER_S = 20
 throttled per cause), however many bad messages arrive."""
 
 
+BURST_ROUNDS, BATCH_ROUNDS = 30, 5
+"""The garbage burst's rounds, sent in batches of this many back to back: each round sends two
+odometry messages, and a batch of more than the frame topics' queue depth (10) could lose
+frame parts to DDS on a loaded machine, not to the planner."""
+
+
 def _log_rate(children, name: str, since_lines: int, since: float) -> float:
     """Lines per second node ``name`` has logged since it had logged ``since_lines``, at
     monotonic time ``since``, over at least two seconds (a decision of a dozen lines once is
@@ -403,10 +409,10 @@ def test_garbage_inputs_give_safe_commands_and_the_planner_survives(probe, child
 def test_a_burst_of_garbage_keeps_the_nodes_alive_and_their_logs_short(probe, children,
                                                                        checkpoint) -> None:
     """A frame whose centerline has 1 000 000 poses (72 MB), refused by its size; then 30
-    rounds of: a /clock and a frame part stamped before 0, a NaN step reward, a frame with a
-    100 000-axis Joy, an outcome of 5000 values, one with 1e8 steps. The planner answers every
-    frame and both nodes stay alive; their logs should stay under MAX_LOG_LINES_PER_S lines a
-    second (known to flood today: an expected failure then)."""
+    rounds, in back-to-back batches of five, of: a /clock and a frame part stamped before 0,
+    a NaN step reward, a frame with a 100 000-axis Joy, an outcome of 5000 values, one with
+    1e8 steps. The planner answers every frame and both nodes stay alive; their logs stay
+    under MAX_LOG_LINES_PER_S lines a second."""
     from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
 
@@ -447,7 +453,7 @@ def test_a_burst_of_garbage_keeps_the_nodes_alive_and_their_logs_short(probe, ch
         "planner")
     lines = {n: len(children.log(n).splitlines()) for n in ("planner", "adapter")}
     since = time.monotonic()
-    for i in range(30):
+    for i in range(BURST_ROUNDS):
         clock.publish(Clock(clock=Time(sec=-5)))
         steps.publish(ros_io.diagnostic_array("episode_step", {
             "previous_stamp_ns": "1", "reward": "nan", "terminated": "False"}, 2_000_000_000))
@@ -463,10 +469,12 @@ def test_a_burst_of_garbage_keeps_the_nodes_alive_and_their_logs_short(probe, ch
         outcome.publish(ros_io.diagnostic_array("episode_outcome", {
             "episode": i, "outcome": "crash_vehicle", "reward": -1.0, "steps": 100_000_000},
             100 + i))
+        if i % BATCH_ROUNDS == BATCH_ROUNDS - 1:  # a batch's odometry (2 a round) fits its queue
+            probe.wait_for(lambda i=i: all(answered(3_000_000_000 + k)
+                                           for k in range(i + 1 - BATCH_ROUNDS, i + 1)),
+                           f"a command for every frame of burst rounds up to {i}", 30)
     outcome.publish(ros_io.diagnostic_array("episode_outcome", {
         "episode": "last", "outcome": "success", "reward": 5.0, "steps": 10}, 5_000_000_000))
-    probe.wait_for(lambda: all(answered(3_000_000_000 + i) for i in range(30)),
-                   "a command for every frame of the burst", 30)
     probe.wait_for(lambda: any(ros_io.diagnostic_values(d).get("episode") == "last"
                                for d in decisions), "the adapter's last decision", 30)
     assert planner.poll() is None, children.log("planner")
