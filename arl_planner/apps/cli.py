@@ -131,7 +131,8 @@ def _eval(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     report = evaluate(args.policy, args.scenarios, args.episodes, adaptive=args.adaptive,
                       seed=args.seed, progress=not args.quiet, workers=args.workers or 1,
-                      ray_address=args.ray_address, chunk=args.chunk, threads=args.threads)
+                      ray_address=args.ray_address, chunk=args.chunk, threads=args.threads,
+                      steering_alpha=args.steering_alpha)
     print(format_table(report))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -328,6 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--static", dest="adaptive", action="store_false",
                       help="evaluate the checkpoint as it is, even a model trained to adapt")
     evaluate.add_argument("--seed", type=int, default=0, help="base reset seed")
+    evaluate.add_argument("--steering-alpha", type=float, default=1.0, metavar="ALPHA",
+                          help="filter the steering as the planner's steering_alpha does: each "
+                               "step moves ALPHA of the way from the applied steering to the "
+                               "driver's, in (0, 1] (default 1: as it drives)")
     evaluate.add_argument("--json", type=Path, help="write the full report as JSON")
     evaluate.add_argument("--plot", type=Path, help="write a bar chart PNG")
     evaluate.add_argument("--threads", type=int, help="torch threads")

@@ -228,17 +228,19 @@ class EvalJob:
     episodes: int
     adaptive: bool
     seed: int = 0
+    steering_alpha: float = 1.0
 
 
 def _eval_task(payload: PolicyPayload, scenario: Any, name: str, start: int, stop: int,
-               seed: int, adaptive: bool, threads: int) -> dict[str, Any]:
+               seed: int, adaptive: bool, threads: int, steering_alpha: float) -> dict[str, Any]:
     """A Ray task: one chunk of maps of one scenario."""
     import ray
     import torch
 
     began = time.perf_counter()
     torch.set_num_threads(threads)
-    driver = make_driver(unpack_policy(payload), adaptive=adaptive)
+    driver = make_driver(unpack_policy(payload), adaptive=adaptive,
+                         steering_alpha=steering_alpha)
     chunk = run_chunk(driver, scenario, start, stop, seed=seed, name=name)
     return {"chunk": chunk, "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid(),
             "seconds": time.perf_counter() - began}
@@ -306,7 +308,8 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
     from arl_sim_bridge.scenario import load_scenario
 
     # On the driver: refuse a bad policy or scenario before any task, name the drivers.
-    drivers = [make_driver(job.policy, adaptive=job.adaptive) for job in jobs]
+    drivers = [make_driver(job.policy, adaptive=job.adaptive, steering_alpha=job.steering_alpha)
+               for job in jobs]
     payloads: dict[tuple[str, bool], Any] = {}
     static_size = chunk or default_chunk([j for j in jobs if not j.adaptive], session.cpus)
     task = ray.remote(_eval_task).options(num_cpus=threads, max_retries=MAX_RETRIES,
@@ -324,7 +327,7 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
             config = load_scenario(scenario, driver.overrides)
             for start, stop in _chunks(job.episodes, size):
                 ref = task.remote(payloads[key], config, scenario, start, stop, job.seed,
-                                  job.adaptive, threads)
+                                  job.adaptive, threads, job.steering_alpha)
                 pending[ref] = (index, scenario)
                 left[index] += 1
     tasks = len(pending)
@@ -353,7 +356,7 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
                     report = make_report(job.policy, drivers[index].name, job.adaptive,
                                          job.episodes, job.seed,
                                          {s: summarise_chunks(chunks[index][s])
-                                          for s in job.scenarios})
+                                          for s in job.scenarios}, job.steering_alpha)
                     report["distributed"] = {
                         "ray_address": session.address, "cpus": session.cpus,
                         "chunk": sizes[index], "threads": threads,

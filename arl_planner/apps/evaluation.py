@@ -1,7 +1,8 @@
 """``arl eval``: evaluate a driver on scenarios over held-out map seeds, optionally adaptive.
 
 The driver is a TD3 checkpoint, the pure-pursuit baseline or the privileged expert
-(:func:`make_driver`, also the demo's). Episode ``i`` of every scenario runs on map seed
+(:func:`make_driver`, also the demo's), its steering optionally filtered as the planner's
+``steering_alpha`` filters it. Episode ``i`` of every scenario runs on map seed
 ``EVAL_SEED_START + i`` (never seen in training) with reset seed ``seed + i``, so two drivers
 meet the same maps and traffic. With ``adaptive`` (checkpoints only) the paper's adaptive module
 runs in-process: after each episode it may request a TD3 training session on the transitions
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -24,6 +25,7 @@ import numpy as np
 import torch
 
 from arl_planner.bag.plots import pyplot
+from arl_planner.contract.command import check_steering_alpha, smooth_steering
 from arl_planner.contract.observation import default_layout
 from arl_planner.contract.outcomes import OUTCOMES
 from arl_planner.rl.adaptive import AdaptiveModule
@@ -71,7 +73,8 @@ class Driver:
         return self.info.metadata.get("scenario_overrides") if self.info else None
 
 
-def make_driver(policy: str | Path, *, adaptive: bool = False) -> Driver:
+def make_driver(policy: str | Path, *, adaptive: bool = False,
+                steering_alpha: float = 1.0) -> Driver:
     """The driver for ``policy``: ``"baseline"`` (pure pursuit on the env's frames),
     ``"expert"`` (the privileged expert on the env's world), or a TD3 checkpoint (a directory,
     or ``"default"`` for the shipped one) acting on the observation.
@@ -79,11 +82,25 @@ def make_driver(policy: str | Path, *, adaptive: bool = False) -> Driver:
     Args:
         policy: As ``arl eval --policy`` takes it; a ``Path`` is always a checkpoint.
         adaptive: Load the full agent, to be trained while it drives (checkpoints only).
+        steering_alpha: Filter its steering (:func:`smooth_steering`, as the planner's
+            ``steering_alpha``); 1: as it drives.
 
     Raises:
-        ValueError: If ``adaptive`` is asked of a rule-based driver.
+        ValueError: If ``adaptive`` is asked of a rule-based driver, or ``steering_alpha`` is
+            not in (0, 1].
         FileNotFoundError: If a checkpoint directory does not exist.
     """
+    alpha = check_steering_alpha(steering_alpha)
+    driver = _driver(policy, adaptive)
+    if alpha == 1.0:
+        return driver
+    act = driver.act
+    return replace(driver, name=f"{driver.name}, steering alpha {alpha:g}",
+                   act=lambda env, obs: smooth_steering(
+                       act(env, obs), float(env.last_frame().cmd_applied[0]), alpha))
+
+
+def _driver(policy: str | Path, adaptive: bool) -> Driver:
     name = policy if isinstance(policy, str) and policy in RULE_DRIVERS else None
     if name is not None and adaptive:
         raise ValueError(f"adaptive evaluation trains a TD3 checkpoint; policy {name!r} is a "
@@ -245,9 +262,10 @@ def deploys_adaptively(policy: str | Path) -> bool:
 def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
              adaptive: bool | None = None, seed: int = 0, progress: bool = True,
              workers: int = 1, ray_address: str | None = None, chunk: int | None = None,
-             threads: int | None = None) -> dict[str, Any]:
-    """Evaluate ``policy`` (see :func:`make_driver`) on each scenario for ``episodes`` held-out
-    maps, with the adaptive module when ``adaptive`` (default: :func:`deploys_adaptively`).
+             threads: int | None = None, steering_alpha: float = 1.0) -> dict[str, Any]:
+    """Evaluate ``policy`` (see :func:`make_driver`, which ``steering_alpha`` goes to) on each
+    scenario for ``episodes`` held-out maps, with the adaptive module when ``adaptive``
+    (default: :func:`deploys_adaptively`).
 
     With ``workers`` 1 and no ``ray_address`` the episodes run here, one after another (Ray is
     not imported). Otherwise they run on Ray (:func:`arl_planner.apps.distributed.evaluate_sweep`):
@@ -256,14 +274,15 @@ def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
     maps of one scenario. A static evaluation's records are the serial ones, bit for bit.
 
     Returns:
-        ``{"policy", "driver", "adaptive", "episodes", "seed", "scenarios": {name: summary}}``
+        ``{"policy", "driver", "adaptive", "steering_alpha", "episodes", "seed", "scenarios":
+        {name: summary}}``
         where each summary is :func:`arl_planner.rl.metrics.summarise`'s dict (outcome counts and
         rates with 95 % Wilson intervals, mean episode length in steps, ...), plus adaptive
         statistics; on Ray also ``"distributed"`` (tasks, chunk size, work per node).
 
     Raises:
-        ValueError: If ``episodes`` is not positive, or ``adaptive`` is asked of a rule-based
-            driver.
+        ValueError: If ``episodes`` is not positive, ``adaptive`` is asked of a rule-based
+            driver, or ``steering_alpha`` is not in (0, 1].
     """
     if episodes <= 0:
         raise ValueError(f"episodes is {episodes}, expected a positive number")
@@ -272,24 +291,26 @@ def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
     if workers != 1 or ray_address is not None:
         from arl_planner.apps.distributed import EvalJob, evaluate_sweep
 
-        job = EvalJob(policy, tuple(scenarios), episodes, adaptive, seed)
+        job = EvalJob(policy, tuple(scenarios), episodes, adaptive, seed, steering_alpha)
         return evaluate_sweep([job], workers=workers, address=ray_address, chunk=chunk,
                               threads=threads, progress=progress)[0]
-    driver = make_driver(policy, adaptive=adaptive)  # refuses a bad policy before any episode
+    # Refuses a bad policy or alpha before any episode.
+    driver = make_driver(policy, adaptive=adaptive, steering_alpha=steering_alpha)
     name, results = driver.name, {}
     for i, scenario in enumerate(scenarios):
         if i:  # each scenario starts again from the checkpoint
-            driver = make_driver(policy, adaptive=adaptive)
+            driver = make_driver(policy, adaptive=adaptive, steering_alpha=steering_alpha)
         results[scenario] = _run_scenario(driver, scenario, episodes, seed=seed,
                                           progress=progress)
-    return make_report(policy, name, adaptive, episodes, seed, results)
+    return make_report(policy, name, adaptive, episodes, seed, results, steering_alpha)
 
 
 def make_report(policy: str | Path, driver: str, adaptive: bool, episodes: int, seed: int,
-           scenarios: dict[str, Any]) -> dict[str, Any]:
+                scenarios: dict[str, Any], steering_alpha: float = 1.0) -> dict[str, Any]:
     """An evaluation report (see :func:`evaluate`) from its per-scenario summaries."""
-    return {"policy": str(policy), "driver": driver, "adaptive": adaptive, "episodes": episodes,
-            "seed": seed, "scenarios": scenarios}
+    return {"policy": str(policy), "driver": driver, "adaptive": adaptive,
+            "steering_alpha": steering_alpha, "episodes": episodes, "seed": seed,
+            "scenarios": scenarios}
 
 
 def format_table(report: dict[str, Any]) -> str:

@@ -34,6 +34,9 @@ def _check_report(path: Path, mode: str) -> str:
     if report.get("adaptive") is not (mode == "adaptive"):
         raise ValueError(f"evaluation report {path} is of adaptive={report.get('adaptive')!r}, "
                          f"given as the {mode} evaluation")
+    if report.get("steering_alpha", 1.0) != 1.0:
+        raise ValueError(f"evaluation report {path} is of steering alpha "
+                         f"{report['steering_alpha']!r}, expected the policy as it drives (1)")
     return json.dumps(report, indent=2) + "\n"
 
 

@@ -1,12 +1,15 @@
 """The command ``[steering, throttle]``, each in [-1, 1]: its one check, for the simulator's env
-(which refuses a bad action) and the bridge (which applies the safe stop, or clamps)."""
+(which refuses a bad action) and the bridge (which applies the safe stop, or clamps); and the
+steering filter that ``arl eval --steering-alpha`` and the planner's ``steering_alpha`` apply."""
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 COMMAND_SIZE = 2
 PREVIEW = 4
@@ -52,3 +55,22 @@ def check_command(values: Any, *, noun: str = "command", tolerance: float = 0.0)
         return CommandCheck(clamped, f"{noun} {array.tolist()} is out of range, expected values "
                                      "in [-1, 1]")
     return CommandCheck(clamped, None)
+
+
+def check_steering_alpha(alpha: Any) -> float:
+    """``alpha`` as a steering filter's gain: a number in (0, 1] (1: no filter)."""
+    if (isinstance(alpha, bool) or not isinstance(alpha, numbers.Real)
+            or not 0 < float(alpha) <= 1):
+        raise ValueError(f"steering alpha {alpha!r} is not a number in (0, 1], expected e.g. "
+                         "0.7 (1: no filter)")
+    return float(alpha)
+
+
+def smooth_steering(command: np.ndarray, applied_steering: float,
+                    alpha: float) -> npt.NDArray[np.float32]:
+    """``command`` with its steering moved only ``alpha`` of the way from the steering last
+    applied (an exponential moving average of the commands: less jitter, some lag); the
+    throttle as it is. ``alpha`` 1 returns the command unchanged."""
+    smoothed = np.array(command, dtype=np.float32)
+    smoothed[0] = applied_steering + alpha * (smoothed[0] - applied_steering)
+    return smoothed

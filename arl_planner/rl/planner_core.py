@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from arl_planner.contract.command import check_steering_alpha, smooth_steering
 from arl_planner.contract.frame import Frame
 from arl_planner.contract.observation import ObservationError, ObservationLayout, build_observation
 from arl_planner.contract.outcomes import SAFE_COMMAND
@@ -155,12 +156,17 @@ class PlannerCore:
         layout: The observation layout.
         now: Monotonic seconds.
         min_retrain_interval: Least time between two accepted ``~/retrain`` calls [s].
+        steering_alpha: The steering filter's gain (:func:`smooth_steering`); 1: none.
+
+    Raises:
+        ValueError: If ``steering_alpha`` is not in (0, 1].
     """
 
     def __init__(self, policy: DrivingPolicy, layout: ObservationLayout, now: float, *,
-                 min_retrain_interval: float = 0.0) -> None:
+                 min_retrain_interval: float = 0.0, steering_alpha: float = 1.0) -> None:
         self.policy, self.layout = policy, layout
         self.min_retrain_interval = min_retrain_interval
+        self.steering_alpha = check_steering_alpha(steering_alpha)
         self.collector = TransitionCollector()
         self.frames = self.safe_commands = self.dropped = 0
         """Complete frames answered, safe commands among the answers, messages dropped."""
@@ -186,7 +192,8 @@ class PlannerCore:
         return parts
 
     def command(self, stamp_ns: int, frame: Frame, now: float) -> Command:
-        """The command for a complete frame; its transition goes to the learner."""
+        """The command for a complete frame, its steering filtered; its transition (with the
+        command the simulator applied) goes to the learner."""
         try:
             obs = build_observation(frame, self.layout)
         except ObservationError as exc:
@@ -195,6 +202,8 @@ class PlannerCore:
         if actor is None:
             return self.safe(self.policy.refusal or "no policy", now, obs)
         action = actor.act(obs)
+        if self.steering_alpha != 1.0:
+            action = smooth_steering(action, float(frame.cmd_applied[0]), self.steering_alpha)
         self._learn(self.collector.observation(stamp_ns, obs, frame.cmd_applied))
         return Command(np.asarray(action, dtype=np.float32), obs)
 

@@ -50,6 +50,9 @@ PARAMS = {
                                   "ones are refused with the reason [s]", 0.0, 3600.0),
     "buffer_capacity": Param("replay buffer capacity (transitions; 2e6 take about 1 GB)", 1,
                              2_000_000, read_only=True),
+    "steering_alpha": Param("steering filter: each command's steering moves this fraction of "
+                            "the way from the applied steering (1: none; less: smoother, "
+                            "later)", 0.01, 1.0, read_only=True),
     "watchdog_timeout": Param("no complete frame for this long [s]: publish the safe command",
                               0.01, 60.0),
     # Read-only: set where the node is started, not by anyone on the domain (a remote
@@ -143,7 +146,8 @@ class Planner(LifecycleNode):
         else:
             log.info(policy.loaded)
         self.core = PlannerCore(policy, self.layout, time.monotonic(),
-                                min_retrain_interval=self._param("retrain.min_interval"))
+                                min_retrain_interval=self._param("retrain.min_interval"),
+                                steering_alpha=self._param("steering_alpha"))
         qos = self._qos
         self.cmd_pub = self.create_lifecycle_publisher(  # deep: the recorder may lag
             Joy, self.names["cmd"], ros_io.writer_profile(self.topics.cmd.qos),

@@ -142,6 +142,15 @@ def test_a_sweep_on_two_nodes_gives_the_serial_records(cluster, serial):
     assert sum(work["episodes_per_node"].values()) == len(SCENARIOS) * MAPS
 
 
+def test_a_filtered_sweep_gives_the_serial_filtered_records(cluster):
+    serial = evaluate("baseline", ["s1"], 2, steering_alpha=0.5, progress=False)
+    report = evaluate("baseline", ["s1"], 2, steering_alpha=0.5, progress=False,
+                      ray_address=cluster.address, chunk=1)
+    assert report["steering_alpha"] == 0.5 and report["driver"] == serial["driver"]
+    assert report["scenarios"] == serial["scenarios"]
+    assert report["scenarios"] != evaluate("baseline", ["s1"], 2, progress=False)["scenarios"]
+
+
 def test_a_worker_killed_mid_sweep_loses_nothing(cluster, serial):
     thread, box = _in_thread(lambda: evaluate(
         "default", SCENARIOS, MAPS, adaptive=False, progress=False,

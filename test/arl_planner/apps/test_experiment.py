@@ -2,10 +2,11 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from arl_planner.apps.cli import main
-from arl_planner.apps.evaluation import deploys_adaptively, evaluate, format_table
+from arl_planner.apps.evaluation import deploys_adaptively, evaluate, format_table, make_driver
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.model_variants import load_model
 from arl_planner.apps.ship import ship_policy
@@ -78,6 +79,25 @@ def test_static_and_adaptive_evaluation(run):
     assert "straight" in format_table(adaptive)
 
 
+def test_a_steering_alpha_filters_what_the_driver_commands_and_the_report_says_so():
+    from arl_sim_bridge.env import ArlDrivingEnv
+
+    raw, filtered = make_driver("baseline"), make_driver("baseline", steering_alpha=0.25)
+    assert filtered.name == "pure-pursuit baseline, steering alpha 0.25"
+    env = ArlDrivingEnv("s1")
+    obs, _ = env.reset(seed=0)
+    for action in ([0.8, 0.5], [-0.6, 0.2], [0.1, 1.0]):
+        obs, *_ = env.step(np.array(action, dtype=np.float32))
+        wanted, applied = raw.act(env, obs), env.last_frame().cmd_applied[0]
+        assert applied == pytest.approx(action[0])
+        got = filtered.act(env, obs)
+        assert got[0] == pytest.approx(applied + 0.25 * (wanted[0] - applied))
+        assert got[1] == pytest.approx(wanted[1])
+    report = evaluate("baseline", ["straight"], 1, steering_alpha=0.25, progress=False)
+    assert report["steering_alpha"] == 0.25 and report["driver"] == filtered.name
+    assert evaluate("baseline", ["straight"], 1, progress=False)["steering_alpha"] == 1.0
+
+
 def test_cli_eval_writes_json_and_plot(run, tmp_path, capsys):
     root, _, _ = run
     code = main(["eval", "--policy", str(root / "out" / "best"), "--scenarios", "straight",
@@ -102,6 +122,8 @@ def test_cli_reports_a_bad_checkpoint_without_a_traceback(tmp_path, capsys):
 def test_cli_reports_bad_input(tmp_path, capsys):
     assert main(["eval", "--policy", str(tmp_path / "nope")]) == 2
     assert "no checkpoint directory" in capsys.readouterr().err
+    assert main(["eval", "--policy", "baseline", "--steering-alpha", "1.5"]) == 2
+    assert "steering alpha 1.5 is not a number in (0, 1]" in capsys.readouterr().err
     assert main(["train", "--model", "m9"]) == 2
     assert "unknown model 'm9'" in capsys.readouterr().err
 
@@ -132,6 +154,8 @@ def test_cli_ship_names_a_missing_checkpoint(tmp_path, capsys):
     ("m3", "static", {"adaptive": True, "scenarios": {}}, r"is of adaptive=True, given as the "
      r"static evaluation"),
     ("m3", "static", {"episodes": 2}, r"has no 'scenarios'"),
+    ("m3", "static", {"adaptive": False, "steering_alpha": 0.7, "scenarios": {}},
+     r"is of steering alpha 0.7, expected the policy as it drives \(1\)"),
 ])
 def test_ship_refuses_bad_input_by_name(run, tmp_path, name, mode, report, match):
     root, _, _ = run

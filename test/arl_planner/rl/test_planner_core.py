@@ -72,6 +72,19 @@ def test_every_frame_gets_one_command_and_refusals_the_safe_one(trainable) -> No
     assert error and values["training_state"] == "refused" and values["policy_version"] == -1
 
 
+def test_the_steering_filter_moves_from_the_applied_steering(trainable) -> None:
+    import dataclasses
+
+    frame = dataclasses.replace(Stepper("s1", 0).reset(),
+                                cmd_applied=np.array([0.4, 0.0], dtype=np.float32))
+    plain = _core(trainable).command(frame.stamp_ns, frame, 0.0).action
+    smooth = _core(trainable, steering_alpha=0.3).command(frame.stamp_ns, frame, 0.0).action
+    assert smooth[0] == pytest.approx(0.4 + 0.3 * (plain[0] - 0.4))
+    assert smooth[1] == plain[1]
+    with pytest.raises(ValueError, match=r"steering alpha 0 is not a number in \(0, 1\]"):
+        _core(trainable, steering_alpha=0)
+
+
 def test_a_malformed_frame_gets_the_safe_command_with_the_reason(trainable) -> None:
     import dataclasses
 
