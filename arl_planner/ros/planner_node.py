@@ -289,6 +289,8 @@ class Planner(LifecycleNode):
             response.success, response.message = False, "the planner is not active"  # is off
             return response
         save = Path(self._param("save_dir")) if self._param("save_after_retrain") else None
+        # Settable at run time (ros2 param set): read at each call, not only at configure.
+        self.core.min_retrain_interval = self._param("retrain.min_interval")
         response.success, response.message = self.core.retrain(
             self._param("retrain.updates"), time.monotonic(), save_dir=save,
             on_done=self._on_session_done)

@@ -91,3 +91,24 @@ def test_an_oversized_buffer_is_refused_at_start(env: Any) -> None:
         _node(planner_node, env, buffer_capacity=3_000_000)
     node = _node(planner_node, env, buffer_capacity=2_000_000)  # the bound itself is fine
     assert node.get_parameter("buffer_capacity").value == 2_000_000
+
+
+def test_a_planner_refuses_a_steering_alpha_outside_its_range_at_start(env: Any) -> None:
+    with pytest.raises(InvalidParameterValueException, match="steering_alpha"):
+        _node(planner_node, env, steering_alpha=0.0)
+
+
+def test_retrain_min_interval_set_at_run_time_takes_effect(env: Any) -> None:
+    import time
+
+    from std_srvs.srv import Trigger
+
+    node = env.node("arl_planner.ros.planner_node", "Planner")
+    node.core._retrain_at = time.monotonic() - 1.0  # as if a session was accepted 1 s ago
+
+    def answer() -> str:
+        return node._on_retrain(Trigger.Request(), Trigger.Response()).message
+
+    assert "too soon" not in answer()  # the file's 0.05 s: refused for too few transitions
+    assert node.set_parameters([Parameter("retrain.min_interval", value=3600.0)])[0].successful
+    assert "calls must be at least 3600.0 s apart" in answer()
