@@ -145,6 +145,24 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compare(args: argparse.Namespace) -> int:
+    """Pair two evaluation reports map by map; print the comparison as JSON."""
+    from arl_planner.apps.reproduce import compare_reports
+
+    reports = []
+    for path in (args.a, args.b):
+        try:
+            reports.append(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"evaluation report {path} is not readable JSON: {exc}") from exc
+        if not isinstance(reports[-1], dict) or not isinstance(reports[-1].get("scenarios"),
+                                                                 dict):
+            raise ValueError(f"evaluation report {path} has no 'scenarios': not an `arl eval` "
+                             "report")
+    print(json.dumps(compare_reports(*reports), indent=2))
+    return 0
+
+
 def _stack(args: argparse.Namespace) -> int:
     """Run the bridge, planner and adapter nodes together and summarise the episodes."""
     from arl_planner.apps.evaluation import deploys_adaptively
@@ -340,6 +358,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "no progress bar)")
     _add_ray_arguments(evaluate)
     evaluate.set_defaults(func=_eval)
+
+    compare = sub.add_parser("compare", help="pair two arl eval reports map by map (McNemar)")
+    compare.add_argument("a", type=Path, help="report A (arl eval --json)")
+    compare.add_argument("b", type=Path, help="report B, of the same maps")
+    compare.set_defaults(func=_compare)
 
     repro = sub.add_parser("reproduce", help="train, evaluate and tabulate the paper's models "
                            "(resumes where it stopped)")

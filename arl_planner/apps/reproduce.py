@@ -191,6 +191,41 @@ def mcnemar_p(a: Iterable[bool], b: Iterable[bool]) -> tuple[int, int, float]:
     return only_a, only_b, min(1.0, 2 * tail)
 
 
+def compare_reports(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """Two ``arl eval`` reports paired map by map (``arl compare``): for each scenario both
+    hold, and for all of them, the success rates, the maps only A / only B drove, McNemar's p,
+    and each one's mean |Δsteering|.
+
+    Raises:
+        ValueError: If the reports share no scenario, or a scenario's maps differ.
+    """
+    common = [s for s in a.get("scenarios", {}) if s in b.get("scenarios", {})]
+    if not common:
+        raise ValueError(f"the reports share no scenario (A: {sorted(a.get('scenarios', {}))}, "
+                         f"B: {sorted(b.get('scenarios', {}))}), expected the same maps")
+    rows: dict[str, dict[str, Any]] = {}
+    both: tuple[list[bool], list[bool]] = ([], [])
+    for scenario in common:
+        maps = [sorted(r["map_seed"] for r in report["scenarios"][scenario]["records"])
+                for report in (a, b)]
+        if maps[0] != maps[1]:
+            raise ValueError(f"scenario {scenario}: the reports ran other maps ({len(maps[0])} "
+                             f"and {len(maps[1])}, first {maps[0][:1]} and {maps[1][:1]}), "
+                             "expected the same maps to pair")
+        wins = _successes([a], scenario), _successes([b], scenario)
+        both[0].extend(wins[0])
+        both[1].extend(wins[1])
+        only_a, only_b, p = mcnemar_p(*wins)
+        rows[scenario] = {"maps": len(maps[0]), "success_a": float(np.mean(wins[0])),
+                          "success_b": float(np.mean(wins[1])), "only_a": only_a,
+                          "only_b": only_b, "p": p,
+                          "steering_delta_a": a["scenarios"][scenario]["steering_delta_mean"],
+                          "steering_delta_b": b["scenarios"][scenario]["steering_delta_mean"]}
+    only_a, only_b, p = mcnemar_p(*both)
+    return {"a": a.get("driver"), "b": b.get("driver"), "scenarios": rows,
+            "all": {"maps": len(both[0]), "only_a": only_a, "only_b": only_b, "p": p}}
+
+
 def _successes(reports: list[dict], scenario: str) -> list[bool]:
     # Seed by seed, map by map: what the paired tests pair.
     return [r["outcome"] == "success" for report in reports

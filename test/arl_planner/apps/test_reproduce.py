@@ -23,6 +23,42 @@ def test_mcnemar_exact(a, b, want):
     assert (only_a, only_b) == want[:2] and p == pytest.approx(want[2])
 
 
+def _report(driver: str, outcomes: dict[str, list[str]], first_map: int = 100_000) -> dict:
+    return {"driver": driver, "scenarios": {s: {
+        "steering_delta_mean": 0.1,
+        "records": [{"map_seed": first_map + i, "outcome": o} for i, o in enumerate(out)]}
+        for s, out in outcomes.items()}}
+
+
+def test_compare_pairs_two_reports_map_by_map(tmp_path, capsys):
+    ok, bad = "success", "crash_vehicle"
+    a = _report("A", {"s1": [ok, ok, bad, ok], "s2": [ok, bad], "only-a": [ok]})
+    b = _report("B", {"s1": [bad, ok, ok, bad], "s2": [bad, bad]})
+    b["scenarios"]["s1"]["records"].reverse()  # paired by map, not by position
+    result = repro.compare_reports(a, b)
+    assert list(result["scenarios"]) == ["s1", "s2"]  # the scenarios both hold
+    assert {k: result["scenarios"]["s1"][k] for k in ("maps", "success_a", "success_b",
+                                                      "only_a", "only_b")} == {
+        "maps": 4, "success_a": 0.75, "success_b": 0.5, "only_a": 2, "only_b": 1}
+    assert result["all"] == {"maps": 6, "only_a": 3, "only_b": 1,
+                             "p": repro.mcnemar_p([1, 1, 1, 0], [0, 0, 0, 1])[2]}
+    with pytest.raises(ValueError, match=r"scenario s1: the reports ran other maps"):
+        repro.compare_reports(a, _report("C", {"s1": [ok] * 4}, first_map=7))
+    with pytest.raises(ValueError, match="the reports share no scenario"):
+        repro.compare_reports(a, _report("C", {"s9": [ok]}))
+    paths = tmp_path / "a.json", tmp_path / "b.json"
+    for path, report in zip(paths, (a, b), strict=True):
+        path.write_text(json.dumps(report))
+    assert main(["compare", *map(str, paths)]) == 0
+    assert json.loads(capsys.readouterr().out)["all"]["only_a"] == 3
+    paths[1].write_text("{not json")
+    assert main(["compare", *map(str, paths)]) == 2
+    assert f"evaluation report {paths[1]} is not readable JSON" in capsys.readouterr().err
+    paths[1].write_text("[1, 2]")
+    assert main(["compare", *map(str, paths)]) == 2
+    assert "has no 'scenarios': not an `arl eval` report" in capsys.readouterr().err
+
+
 def test_run_models_divide_the_paper_budget():
     assert repro.run_model("m1", 1, "quarter").steps == 250_000
     assert repro.run_model("m4", 0, "quarter").steps == 500_000
