@@ -1,6 +1,7 @@
 """Benchmark our TD3 against Stable-Baselines3's on the planner's network sizes; prints JSON.
 
-Measures updates/s of `TD3.train` (precision "fp32" and "bf16", the default) and of SB3's
+Measures updates/s of `TD3.train` (precision "fp32" and "bf16"; the default "auto" is "bf16" only
+where the CPU has native bf16, `default_precision_here` says which) and of SB3's
 `TD3.train` on pre-filled replay buffers (same 400-300 networks, the authors' hyper-parameters,
 sampling included), for batch sizes 256 and 500, `select_action` latency for one 59-dim state,
 and the env steps/s of the paper's training loop on scenario S1.
@@ -34,7 +35,7 @@ from stable_baselines3.common.logger import configure
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from arl_planner.rl.replay_buffer import ReplayBuffer
-from arl_planner.rl.td3 import TD3, TD3Config
+from arl_planner.rl.td3 import TD3, TD3Config, resolve_precision
 
 OBS_DIM = 59
 ACTION_DIM = 2
@@ -142,7 +143,7 @@ def _select_action_latency(calls: int) -> dict[str, float]:
 def _training_loop_s1(steps: int) -> dict[str, float]:
     """Env steps/s of the paper's loop on S1 (one update per env step, after each episode),
     with the default policy's settings (batch 256, bf16) and the authors' (batch 500) in fp32 and
-    bf16 (the default precision)."""
+    bf16 ("auto", the default precision, is bf16 only where bf16 is native)."""
     from arl_planner.rl.training import run_training
     from arl_sim_bridge.env import ArlDrivingEnv
 
@@ -201,6 +202,7 @@ def main() -> None:
         "select_action": _select_action_latency(calls),
         "training_loop_s1_env_steps_per_s": _training_loop_s1(300 if args.quick else 2000),
         "default_precision": TD3Config().precision,
+        "default_precision_here": resolve_precision(TD3Config().precision, torch.device("cpu")),
         "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
     }
     print(json.dumps(result, indent=2))

@@ -1,5 +1,6 @@
 """TD3 (Fujimoto et al., 2018) as the paper's authors ran it: the hyper-parameters and the agent,
-its update written out by hand as batched bf16 matmuls against float32 master weights. The
+its update written out by hand as batched bf16 matmuls against float32 master weights (where
+bf16 is native; float32 elsewhere). The
 networks are in `networks`, the checkpoint format in `checkpoint`."""
 
 from __future__ import annotations
@@ -27,6 +28,20 @@ NETWORK_FILES = ("actor", "critic", "actor_target", "critic_target")
 """The agent's four networks, as checkpoints and the update name them."""
 _BATCH_NAMES = ("state", "action", "next_state", "reward", "not_done")
 _COMPUTE_DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
+PRECISIONS = ("auto", *_COMPUTE_DTYPES)
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """The arithmetic ``precision`` means on ``device``: "auto" is "bf16" where bfloat16 is
+    native (a CUDA GPU that supports it, a CPU with AMX or AVX512-BF16) and "fp32" elsewhere,
+    where emulated bf16 matmuls are many times slower (60x for 256-256 on an AVX2-only EPYC)."""
+    if precision != "auto":
+        return precision
+    if device.type == "cuda":
+        native = torch.cuda.is_bf16_supported()
+    else:
+        native = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    return "bf16" if native else "fp32"
 
 
 @dataclass(frozen=True)
@@ -67,13 +82,15 @@ class TD3Config(Config):
     device: str = field(default="cpu", nonempty=True,
                         doc='Torch device of the networks ("cpu", "cuda", "cuda:1", ...).')
     precision: str = field(
-        default="bf16", choices=tuple(_COMPUTE_DTYPES),
+        default="auto", choices=PRECISIONS,
         doc='Arithmetic of the update: "bf16" runs its matmuls in bfloat16 (AMX on recent '
             "Intel CPUs, tensor cores on GPUs) against bf16 copies of the weights, refreshed "
             'after each optimiser step; "fp32" runs everything in float32, the same update as '
             "before bf16. Either way the weights, Adam state, Q values, losses and checkpoints "
-            "are float32, and so is `select_action`. On a CPU without native bf16 (no AMX or "
-            'AVX512-BF16), and for small networks, "fp32" is faster.')
+            'are float32, and so is `select_action`. "auto" (the default) is "bf16" where the '
+            'device has native bf16 and "fp32" elsewhere (`resolve_precision`): on a CPU '
+            "without AMX or AVX512-BF16, bf16 is emulated and many times slower; the agent's "
+            "`precision` says which it runs.")
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], where: str = "TD3Config") -> TD3Config:
@@ -344,7 +361,9 @@ class TD3:
                                                     *self.critic.parameters()]
         self._target_params: list[torch.Tensor] = [*self.actor_target.parameters(),
                                                     *self.critic_target.parameters()]
-        self._compute = _ComputeCopies(self, _COMPUTE_DTYPES[self.config.precision])
+        self.precision = resolve_precision(self.config.precision, self.device)
+        """The update's arithmetic, "bf16" or "fp32": the config's, "auto" resolved here."""
+        self._compute = _ComputeCopies(self, _COMPUTE_DTYPES[self.precision])
 
     def _check_batch(self, batch: tuple[torch.Tensor, ...], batch_size: int) -> None:
         # A (batch,) reward would broadcast against (batch, 1) Q values into a silent
@@ -385,7 +404,7 @@ class TD3:
         Each update: critic regression on the clipped double-Q target with smoothed target
         actions; every `policy_freq`-th update (counted over the agent's lifetime, as in
         Fujimoto's TD3.py) also an actor step and Polyak averaging of both target networks.
-        The arithmetic is `config.precision`'s; the gradients are written out by hand (the
+        The arithmetic is `precision`'s; the gradients are written out by hand (the
         fp32 update matches autograd's to float32 rounding).
 
         Args:

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from arl_planner.rl.networks import Actor, Critic
-from arl_planner.rl.td3 import TD3, TD3Config, _relu_, _relu_grad
+from arl_planner.rl.td3 import TD3, TD3Config, _relu_, _relu_grad, resolve_precision
 
 STATE_DIM, ACTION_DIM, MAX_ACTION, BATCH = 4, 2, 1.5, 6
 
@@ -319,9 +319,9 @@ def test_forward_follows_copied_and_loaded_parameters() -> None:
         ({"lr": float("nan")}, "TD3Config.lr: got nan, expected a finite number"),
         ({"lr": "1e-3"}, "TD3Config.lr: got '1e-3', expected a number"),
         ({"precision": "fp16"}, r"TD3Config.precision: got 'fp16', expected one of "
-                                r"\['bf16', 'fp32'\]"),
+                                r"\['auto', 'bf16', 'fp32'\]"),
         ({"precision": ["bf16"]}, r"TD3Config.precision: got \['bf16'\], expected one of "
-                                  r"\['bf16', 'fp32'\]"),
+                                  r"\['auto', 'bf16', 'fp32'\]"),
     ],
 )
 def test_config_validation(overrides: dict, message: str) -> None:
@@ -329,11 +329,24 @@ def test_config_validation(overrides: dict, message: str) -> None:
         TD3Config(**overrides)
 
 
+def test_auto_precision_is_bf16_only_where_it_is_native(monkeypatch) -> None:
+    cpu = torch.device("cpu")
+    assert [resolve_precision(p, cpu) for p in ("bf16", "fp32")] == ["bf16", "fp32"]
+    for amx, avx512_bf16, want in ((False, False, "fp32"), (True, False, "bf16"),
+                                   (False, True, "bf16")):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda amx=amx: amx)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported",
+                            lambda v=avx512_bf16: v)
+        assert resolve_precision("auto", cpu) == want
+        assert small_agent().precision == want  # what the agent runs
+    assert small_agent(precision="bf16").precision == "bf16"  # asked for, emulated or not
+
+
 def test_config_defaults_and_from_dict() -> None:
     cfg = TD3Config()
     assert (cfg.hidden, cfg.lr, cfg.discount, cfg.tau) == ((400, 300), 1e-3, 0.99, 0.005)
     assert (cfg.policy_noise, cfg.noise_clip, cfg.policy_freq) == (0.5, 0.2, 2)
-    assert (cfg.batch_size, cfg.expl_noise, cfg.precision) == (500, 0.1, "bf16")
+    assert (cfg.batch_size, cfg.expl_noise, cfg.precision) == (500, 0.1, "auto")
     assert TD3Config.from_dict({"hidden": [64, 64]}).hidden == (64, 64)
     with pytest.raises(ValueError, match=r"TD3Config: unknown field\(s\) \['hiden'\]"):
         TD3Config.from_dict({"hiden": [64]})
