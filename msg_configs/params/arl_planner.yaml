@@ -8,7 +8,7 @@
     retrain.min_transitions: 0  # transitions needed before a session (at least one batch)
     retrain.min_interval: 0.05  # [s] between accepted ~/retrain calls; sooner ones are refused
     buffer_capacity: 100000
-    steering_alpha: 1.0       # steering filter (arl eval --steering-alpha): 1 none, 0.7 halves |dsteer| (docs/results.md)
+    steering_alpha: 1.0       # steering filter (arl eval --steering-alpha): 1 none; 0.85 a third less jitter (docs/results.md)
     watchdog_timeout: 0.5     # [s] without a complete frame -> safe command
     save_after_retrain: false
     save_dir: runs/planner
