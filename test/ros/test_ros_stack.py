@@ -233,6 +233,13 @@ def _children_on(domain: int) -> set[int]:
     return pids
 
 
+def _command_line(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:200]
+    except OSError:
+        return "(gone)"
+
+
 def test_after_kill_9_of_arl_stack_its_children_stop_and_the_bag_is_finalised(
         checkpoint, ros_domain, tmp_path) -> None:
     stack = subprocess.Popen(
@@ -251,13 +258,13 @@ def test_after_kill_9_of_arl_stack_its_children_stop_and_the_bag_is_finalised(
     finally:
         stack.kill()
         stack.wait()
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 60  # a liveness bound: a loaded machine stops nodes slowly
     while time.monotonic() < deadline and _children_on(ros_domain) & children:
         time.sleep(0.2)
-    left = _children_on(ros_domain) & children
+    left = {pid: _command_line(pid) for pid in _children_on(ros_domain) & children}
     for pid in left:  # not to leave them running when this fails
         os.kill(pid, signal.SIGKILL)
-    assert not left
+    assert not left, (left, {p.name: p.read_text()[-1500:] for p in tmp_path.glob("*.log")})
     assert (tmp_path / "run" / "metadata.yaml").is_file()  # SIGTERM: the recorder finalised
 
 
