@@ -2,8 +2,9 @@
 # changes to the authors' setting (the paper recipe of msg_configs/models/m<k>.yaml), or adds
 # candidate changes, on a model of our recipe, so that each is paired with that model on the
 # same maps and seeds. `arl reproduce --recipe ours --models m3 m3-penalty50 m3-stall30s
-# m3-paper-td3 m3-smooth m3-penalty50-smooth --seeds 1` trains and evaluates the M3 ones beside M3 (250k steps at
-# the quarter budget); `--models m4 m4-penalty50-smooth` the M4 one beside M4 (500k).
+# m3-paper-td3 m3-smooth m3-penalty50-smooth --seeds 1` trains and evaluates the M3 ones beside
+# M3 (250k steps at the quarter budget); `--models m4 m4-penalty50-smooth` the M4 one beside M4
+# (500k).
 # Each entry: model (m1-m4, the run it changes), description, and overrides merged into that
 # model's config after the recipe's own (any field of a model file). The shipped default
 # policy is the m3-penalty50 run, static (docs/results.md).
