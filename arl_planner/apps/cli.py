@@ -147,19 +147,10 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _compare(args: argparse.Namespace) -> int:
     """Pair two evaluation reports map by map; print the comparison as JSON."""
+    from arl_planner.apps.evaluation import read_report
     from arl_planner.apps.reproduce import compare_reports
 
-    reports = []
-    for path in (args.a, args.b):
-        try:
-            reports.append(json.loads(path.read_text(encoding="utf-8")))
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"evaluation report {path} is not readable JSON: {exc}") from exc
-        if not isinstance(reports[-1], dict) or not isinstance(reports[-1].get("scenarios"),
-                                                                 dict):
-            raise ValueError(f"evaluation report {path} has no 'scenarios': not an `arl eval` "
-                             "report")
-    print(json.dumps(compare_reports(*reports), indent=2))
+    print(json.dumps(compare_reports(read_report(args.a), read_report(args.b)), indent=2))
     return 0
 
 

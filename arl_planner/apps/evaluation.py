@@ -15,6 +15,7 @@ maps (:func:`run_chunk`, :mod:`arl_planner.apps.distributed`, docs/cluster.md).
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -247,6 +248,21 @@ def _run_scenario(driver: Driver, scenario: str, episodes: int, *, seed: int,
                   progress: bool) -> dict[str, Any]:
     return summarise_chunks([run_chunk(driver, scenario, 0, episodes, seed=seed,
                                        progress=progress)])
+
+
+def read_report(path: Path) -> dict[str, Any]:
+    """An ``arl eval --json`` report from ``path``.
+
+    Raises:
+        ValueError: If the file is not readable JSON, or not a report (no ``scenarios``).
+    """
+    try:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"evaluation report {path} is not readable JSON: {exc}") from exc
+    if not isinstance(report, dict) or not isinstance(report.get("scenarios"), dict):
+        raise ValueError(f"evaluation report {path} has no 'scenarios': not an `arl eval` report")
+    return report
 
 
 def deploys_adaptively(policy: str | Path) -> bool:

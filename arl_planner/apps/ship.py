@@ -16,7 +16,7 @@ import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
-from arl_planner.apps.evaluation import MODES
+from arl_planner.apps.evaluation import MODES, read_report
 from arl_planner.rl.checkpoint import AGENT_FILES, POLICY_FILE, load_trainable
 from arl_planner.rl.policy import POLICIES, SHIPPED
 
@@ -25,12 +25,7 @@ DEPLOYMENT_KEY = "deployment"
 
 
 def _check_report(path: Path, mode: str) -> str:
-    try:
-        report = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"evaluation report {path} is not readable JSON: {exc}") from exc
-    if not isinstance(report, dict) or not isinstance(report.get("scenarios"), dict):
-        raise ValueError(f"evaluation report {path} has no 'scenarios': not an `arl eval` report")
+    report = read_report(path)
     if report.get("adaptive") is not (mode == "adaptive"):
         raise ValueError(f"evaluation report {path} is of adaptive={report.get('adaptive')!r}, "
                          f"given as the {mode} evaluation")

@@ -155,7 +155,6 @@ class PlannerCore:
         policy: What drives (:func:`load_driving_policy`).
         layout: The observation layout.
         now: Monotonic seconds.
-        min_retrain_interval: Least time between two accepted ``~/retrain`` calls [s].
         steering_alpha: The steering filter's gain (:func:`smooth_steering`); 1: none.
 
     Raises:
@@ -163,9 +162,8 @@ class PlannerCore:
     """
 
     def __init__(self, policy: DrivingPolicy, layout: ObservationLayout, now: float, *,
-                 min_retrain_interval: float = 0.0, steering_alpha: float = 1.0) -> None:
+                 steering_alpha: float = 1.0) -> None:
         self.policy, self.layout = policy, layout
-        self.min_retrain_interval = min_retrain_interval
         self.steering_alpha = check_steering_alpha(steering_alpha)
         self.collector = TransitionCollector()
         self.frames = self.safe_commands = self.dropped = 0
@@ -249,16 +247,18 @@ class PlannerCore:
 
     # --- learning --------------------------------------------------------------------------
 
-    def retrain(self, updates: int, now: float, *, save_dir: Path | None = None,
+    def retrain(self, updates: int, now: float, *, min_interval: float = 0.0,
+                save_dir: Path | None = None,
                 on_done: Callable[[str], None] | None = None) -> tuple[bool, str]:
-        """Start a session of ``updates`` TD3 updates; return (started, why / what)."""
+        """Start a session of ``updates`` TD3 updates, refused within ``min_interval`` s of
+        the last accepted one; return (started, why / what)."""
         learner = self.policy.learner
         if learner is None:
             return False, self.policy.refusal or self.policy.no_learning
         since = now - self._retrain_at
-        if since < self.min_retrain_interval and not learner.training:  # running: it says so
+        if since < min_interval and not learner.training:  # running: it says so
             return False, (f"too soon: the last accepted ~/retrain was {since:.3f} s ago, "
-                           f"calls must be at least {self.min_retrain_interval} s apart "
+                           f"calls must be at least {min_interval} s apart "
                            "(retrain.min_interval)")
         started, message = learner.start(updates, save_dir=save_dir, on_done=on_done)
         if started:

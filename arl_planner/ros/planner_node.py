@@ -146,7 +146,6 @@ class Planner(LifecycleNode):
         else:
             log.info(policy.loaded)
         self.core = PlannerCore(policy, self.layout, time.monotonic(),
-                                min_retrain_interval=self._param("retrain.min_interval"),
                                 steering_alpha=self._param("steering_alpha"))
         qos = self._qos
         self.cmd_pub = self.create_lifecycle_publisher(  # deep: the recorder may lag
@@ -289,10 +288,9 @@ class Planner(LifecycleNode):
             response.success, response.message = False, "the planner is not active"  # is off
             return response
         save = Path(self._param("save_dir")) if self._param("save_after_retrain") else None
-        # Settable at run time (ros2 param set): read at each call, not only at configure.
-        self.core.min_retrain_interval = self._param("retrain.min_interval")
         response.success, response.message = self.core.retrain(
-            self._param("retrain.updates"), time.monotonic(), save_dir=save,
+            self._param("retrain.updates"), time.monotonic(),
+            min_interval=self._param("retrain.min_interval"), save_dir=save,
             on_done=self._on_session_done)
         # A refusal (too few transitions, too soon) is logged at most once a second: a burst
         # of requests must not flood the log; every accepted session is logged.

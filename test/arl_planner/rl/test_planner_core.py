@@ -150,13 +150,13 @@ def _wait_idle(policy: DrivingPolicy) -> None:
 
 def test_retrain_calls_too_close_together_are_refused(trainable) -> None:
     _filled(trainable, trainable.learner.min_transitions)
-    core = _core(trainable, min_retrain_interval=5.0)
-    ok, why = core.retrain(1, 100.0)
+    core = _core(trainable)
+    ok, why = core.retrain(1, 100.0, min_interval=5.0)
     assert ok, why
     _wait_idle(trainable)
-    ok, why = core.retrain(1, 102.0)
+    ok, why = core.retrain(1, 102.0, min_interval=5.0)
     assert not ok and "too soon" in why and "5.0 s apart" in why
-    ok, why = core.retrain(1, 105.5)
+    ok, why = core.retrain(1, 105.5, min_interval=5.0)
     assert ok, why
     _wait_idle(trainable)
     assert not _core(DrivingPolicy(refusal="r")).retrain(1, 0.0)[0]
