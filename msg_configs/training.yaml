@@ -18,3 +18,6 @@ buffer_size: 1000000
 # Overrides of TD3Config, e.g. {batch_size: 256, hidden: [256, 256]}; {precision: fp32} runs
 # the update in float32, as before the bf16 default (bf16 matmuls, float32 weights and Adam).
 td3: {}
+recipe: td3                 # td3: the loop above; dagger: the privileged expert labels the
+                            # states the student visits (arl_planner/rl/dagger.py)
+dagger: {}                  # overrides of DaggerConfig (recipe dagger), e.g. {rounds: 8}

@@ -47,8 +47,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     """Train a model variant offline."""
-    from arl_planner.apps.experiment import train_model
     from arl_planner.apps.model_variants import load_model
+    from arl_planner.apps.recipes import train_run
 
     overrides: dict = {}
     for key in ("steps", "scenario", "seed"):
@@ -71,9 +71,14 @@ def _train(args: argparse.Namespace) -> int:
         return 0
     model = load_model(args.model, overrides)
     out = args.out or Path("runs") / model.name
-    print(f"training {model.name} ({model.description}) on {model.scenario} for "
-          f"{model.steps} steps -> {out}", file=sys.stderr)
-    summary = train_model(model, out, resume=args.resume, threads=args.threads,
+    if model.recipe == "dagger":
+        dagger = model.dagger_config()
+        budget = f"{dagger.rounds} DAgger rounds of {dagger.steps_per_round} steps"
+    else:
+        budget = f"{model.steps} steps"
+    print(f"training {model.name} ({model.description}) on {model.scenario}: {budget} -> {out}",
+          file=sys.stderr)
+    summary = train_run(model, out, resume=args.resume, threads=args.threads,
                           command=["arl", *sys.argv[1:]],
                           checkpoint_every_s=args.checkpoint_every)
     print(json.dumps(summary))
@@ -377,6 +382,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="wall seconds between a training run's resume states (default 300)")
     _add_ray_arguments(repro, training=True)
     repro.set_defaults(func=_reproduce)
+
+    from arl_planner.apps import seed_study
+
+    seed_study.add_parser(sub)
 
     shift = sub.add_parser("shift", help="adaptation under shift: train on one scenario, "
                            "deploy on another with and without the adaptive module")

@@ -56,8 +56,9 @@ from arl_planner.apps.evaluation import (
     run_chunk,
     summarise_chunks,
 )
-from arl_planner.apps.experiment import RESUME_DIR, train_model
+from arl_planner.apps.experiment import RESUME_DIR
 from arl_planner.apps.model_variants import ModelConfig
+from arl_planner.apps.recipes import train_run
 from arl_planner.rl.checkpoint import OPTIM_FILE, POLICY_FILE
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.rl.td3 import NETWORK_FILES
@@ -380,7 +381,7 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
 
 @dataclass(frozen=True)
 class TrainRun:
-    """One training run of a sweep: ``train_model(model, out)``."""
+    """One training run of a sweep: ``train_run(model, out)``."""
 
     name: str
     model: ModelConfig
@@ -421,7 +422,7 @@ def _train_task(model: ModelConfig, out: str, threads: int, command: list[str] |
     with (directory / "train.log").open("a") as log, contextlib.redirect_stderr(log):
         print(f"--- node {node}, pid {os.getpid()}, {time.strftime('%Y-%m-%d %H:%M:%S')}",
               file=log, flush=True)
-        summary = train_model(model, directory, threads=threads, command=command,
+        summary = train_run(model, directory, threads=threads, command=command,
                               checkpoint_every_s=checkpoint_every_s)
     return {"summary": summary, "node": node}
 
@@ -445,7 +446,7 @@ def train_runs(runs: Sequence[TrainRun], *, workers: int = 1, address: str | Non
     for run in runs:
         if serial or run_finished(run.out):
             log(f"train {run.name}: {run.model.steps} steps -> {run.out}")
-            summaries[run.name] = train_model(run.model, run.out, threads=threads,
+            summaries[run.name] = train_run(run.model, run.out, threads=threads,
                                               command=run.command,
                                               checkpoint_every_s=checkpoint_every_s)
         else:

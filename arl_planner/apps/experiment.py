@@ -150,7 +150,7 @@ def _plot_learning_curve(directory: Path, rewards: list[float], steps: list[int]
     return path
 
 
-def _model_json(model: ModelConfig) -> dict:
+def model_json(model: ModelConfig) -> dict:
     return json.loads(json.dumps(asdict(model)))  # tuples as lists, as read back from JSON
 
 
@@ -158,11 +158,11 @@ NAMING_FIELDS = ("name", "description")
 """Model fields that do not shape training: a run matches a model whatever these say."""
 
 
-def _same_training(saved: object, model: ModelConfig) -> bool:
+def same_training(saved: object, model: ModelConfig) -> bool:
     """Whether a run's stored model config trains exactly as ``model`` (names aside)."""
     if not isinstance(saved, dict):
         return False
-    want = _model_json(model)
+    want = model_json(model)
     return ({k: v for k, v in saved.items() if k not in NAMING_FIELDS}
             == {k: v for k, v in want.items() if k not in NAMING_FIELDS})
 
@@ -226,10 +226,10 @@ def _save_resume_state(out: Path, agent: TD3, buffer: ReplayBuffer, state: dict,
 def _load_resume_state(directory: Path, model: ModelConfig,
                        layout_hash: str) -> tuple[TD3, ReplayBuffer, dict]:
     state = json.loads((directory / "state.json").read_text())
-    if not isinstance(state, dict) or not _same_training(state.get("model"), model):
+    if not isinstance(state, dict) or not same_training(state.get("model"), model):
         saved = state.get("model") if isinstance(state, dict) else state
         raise ValueError(f"{directory.parent} holds an unfinished run of another model "
-                         f"configuration ({saved}), not of {_model_json(model)}; train into "
+                         f"configuration ({saved}), not of {model_json(model)}; train into "
                          f"another --out directory")
     agent, _ = load_trainable(directory / "agent")
     return agent, ReplayBuffer.load(directory / "buffer.safetensors"), state
@@ -270,7 +270,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
     summary_file = out / "summary.json"
     if saved is None and summary_file.is_file():
         summary = json.loads(summary_file.read_text())
-        if not _same_training(summary.get("model_config"), model):
+        if not same_training(summary.get("model_config"), model):
             raise ValueError(f"{out} holds a finished run of another model configuration "
                              f"({summary.get('model_config')}); train into another --out "
                              f"directory")
@@ -282,7 +282,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
     overrides = model.env_overrides()
     env = make_env(model.scenario, overrides=overrides)
     eval_env = make_env(model.scenario, overrides=overrides, map_seeds=VALIDATION_SEEDS)
-    state: dict = {"model": _model_json(model), "done_before": 0, "best_reward": None,
+    state: dict = {"model": model_json(model), "done_before": 0, "best_reward": None,
                    "wall_s": 0.0}
     if saved is not None:
         agent, buffer, state = _load_resume_state(saved, model, layout.layout_hash)
@@ -356,7 +356,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
                "last_eval": asdict(result.evaluations[-1]) if result.evaluations else None,
                "wall_s": round(log.elapsed(), 1),
                "checkpoints": [str(out / "best"), str(out / "last")],
-               "learning_curve": str(curve), "model_config": _model_json(model)}
+               "learning_curve": str(curve), "model_config": model_json(model)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     shutil.rmtree(out / RESUME_DIR, ignore_errors=True)
     return summary

@@ -15,6 +15,7 @@ from arl_planner.contract.config import (
     merge,
     named_file,
 )
+from arl_planner.rl.dagger import DaggerConfig
 from arl_planner.rl.td3 import TD3Config
 
 
@@ -37,6 +38,9 @@ class ModelConfig(Config):
     eval_episodes: int = field(doc="episodes per evaluation", ge=1)
     buffer_size: int = field(doc="replay buffer capacity", ge=1)
     td3: dict = field(doc="overrides of TD3Config")
+    recipe: Literal["td3", "dagger"] = field(
+        doc="td3: the paper's TD3 loop; dagger: the privileged expert teaches the planner")
+    dagger: dict = field(doc="overrides of DaggerConfig (recipe dagger)")
 
     def env_overrides(self) -> dict:
         """Scenario overrides this model is trained and evaluated with."""
@@ -45,6 +49,10 @@ class ModelConfig(Config):
     def td3_config(self) -> TD3Config:
         """The TD3 hyper-parameters: ``TD3Config`` defaults with this model's overrides."""
         return TD3Config.from_dict(self.td3, f"model {self.name}: td3")
+
+    def dagger_config(self) -> DaggerConfig:
+        """The DAgger settings: ``DaggerConfig`` defaults with this model's overrides."""
+        return from_dict(DaggerConfig, self.dagger, f"model {self.name}: dagger")
 
 
 def load_model(name_or_path: str | Path, overrides: dict | None = None) -> ModelConfig:
@@ -59,4 +67,5 @@ def load_model(name_or_path: str | Path, overrides: dict | None = None) -> Model
         data = merge(data, overrides)
     config = from_dict(ModelConfig, data, path.name)
     config.td3_config()  # validate the overrides now, not at training time
+    config.dagger_config()
     return config

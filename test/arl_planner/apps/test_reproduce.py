@@ -8,7 +8,7 @@ import pytest
 
 from arl_planner.apps import reproduce as repro
 from arl_planner.apps.cli import main
-from arl_planner.apps.experiment import _same_training
+from arl_planner.apps.experiment import same_training
 from arl_planner.contract.config import ConfigError
 
 
@@ -82,7 +82,7 @@ def test_our_recipe_takes_the_default_policys_training_changes_and_keeps_each_mo
             assert getattr(ours, kept) == getattr(paper, kept), (model, kept)
     # The default policy's run is M4 of our recipe at the quarter budget, names aside.
     saved = json.loads(json.dumps(asdict(default)))  # as a run directory stores it
-    assert _same_training(saved, repro.run_model("m4", 0, "quarter", "ours"))
+    assert same_training(saved, repro.run_model("m4", 0, "quarter", "ours"))
 
 
 def test_each_ablation_differs_from_its_model_of_our_recipe_in_its_overrides_alone():
