@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from arl_planner.apps.model_variants import load_model
 from arl_planner.contract.observation import default_layout
+from arl_planner.rl.checkpoint import save_agent
 from arl_planner.rl.td3 import TD3
 from arl_sim_bridge.env import ArlDrivingEnv
 from arl_sim_bridge.expert import ExpertDriver
@@ -80,7 +81,7 @@ def main() -> None:
         loss.backward()
         optimiser.step()
     agent.actor_target.load_state_dict(agent.actor.state_dict())
-    path = agent.save(args.out / "policy", metadata={
+    path = save_agent(agent, args.out / "policy", metadata={
         "observation_layout_hash": default_layout().layout_hash, "train_avg_reward": 0.0,
         "steps_trained": 0, "scenario_overrides": overrides, "training": "static",
         "command": " ".join(sys.argv)})

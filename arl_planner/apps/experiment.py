@@ -29,7 +29,7 @@ from arl_planner.apps.model_variants import ModelConfig
 from arl_planner.bag.metadata import git_revision
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import default_layout
-from arl_planner.rl.checkpoint import load_trainable
+from arl_planner.rl.checkpoint import load_trainable, save_agent
 from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.td3 import TD3
 from arl_planner.rl.training import Evaluation, TrainingEpisode, TrainingLoop, TrainingResult
@@ -216,7 +216,7 @@ def replace_directory(target: Path, write: Callable[[Path], object]) -> None:
 def _save_resume_state(out: Path, agent: TD3, buffer: ReplayBuffer, state: dict,
                        metadata: dict) -> None:
     def write(new: Path) -> None:
-        agent.save(new / "agent", metadata=metadata)
+        save_agent(agent, new / "agent", metadata=metadata)
         buffer.save(new / "buffer.safetensors")
         (new / "state.json").write_text(json.dumps(state))
 
@@ -318,7 +318,8 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
         return {**metadata, "train_avg_reward": average, "steps_trained": done_before + steps}
 
     def save(name: str, steps: int) -> None:
-        replace_directory(out / name, lambda new: agent.save(new, metadata=policy_metadata(steps)))
+        replace_directory(out / name,
+                          lambda new: save_agent(agent, new, metadata=policy_metadata(steps)))
 
     def on_evaluation(evaluation: Evaluation) -> None:
         log.evaluation(evaluation.total_steps, evaluation.avg_reward, evaluation.avg_steps)

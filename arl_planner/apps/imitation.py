@@ -37,7 +37,7 @@ from arl_planner.apps.model_variants import ModelConfig
 from arl_planner.bag.metadata import git_revision
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import default_layout
-from arl_planner.rl.checkpoint import load_trainable
+from arl_planner.rl.checkpoint import load_trainable, save_agent
 from arl_planner.rl.dagger import collect, fit, ignore_inputs
 from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.td3 import TD3
@@ -117,7 +117,7 @@ def _write_rounds(path: Path, rows: list[dict[str, Any]]) -> None:
 def _save_resume(out: Path, agent: TD3, dataset: ReplayBuffer, state: dict,
                  metadata: dict) -> None:
     def write(new: Path) -> None:
-        agent.save(new / "agent", metadata=metadata)
+        save_agent(agent, new / "agent", metadata=metadata)
         dataset.save(new / "dataset.safetensors")
         (new / "state.json").write_text(json.dumps(state))
 
@@ -188,7 +188,8 @@ def train_dagger(model: ModelConfig, out: Path, *, threads: int | None = None,
                 "dagger_rounds": len(state["rounds"]), "dataset": len(dataset)}
 
     def save(name: str) -> None:
-        replace_directory(out / name, lambda new: agent.save(new, metadata=policy_metadata()))
+        replace_directory(out / name,
+                          lambda new: save_agent(agent, new, metadata=policy_metadata()))
 
     expert = ExpertDriver()
 

@@ -10,7 +10,7 @@ import numpy as np
 from arl_planner.bag.bag import BagError
 from arl_planner.bag.bag_eval import bag_transitions
 from arl_planner.contract.observation import default_layout
-from arl_planner.rl.checkpoint import load_trainable
+from arl_planner.rl.checkpoint import load_trainable, save_agent
 from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.stream import Transition
 
@@ -77,7 +77,7 @@ def train_from_bags(bags: list[Path], init: Path, out: Path, *, updates: int,
         n = min(chunk, updates - done)
         losses.append(agent.train(buffer, n)["critic_loss"])
         done += n
-    agent.save(out, metadata={"observation_layout_hash": layout.layout_hash,
+    save_agent(agent, out, metadata={"observation_layout_hash": layout.layout_hash,
                               "train_avg_reward": info.train_avg_reward,
                               "steps_trained": info.steps_trained,
                               "offline": {"from_bags": [str(b) for b in bags], "init": str(init),

@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from arl_planner.rl.checkpoint import PolicyInfo
+from arl_planner.rl.checkpoint import PolicyInfo, save_agent
 from arl_planner.rl.networks import Actor
 from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.stream import Transition
@@ -162,7 +162,7 @@ class OnlineLearner:
             message = (f"policy version {self.version}: {updates} updates, critic loss "
                        f"{stats.get('critic_loss', float('nan')):.4f}")
             if save_dir is not None:
-                self.agent.save(save_dir, metadata={
+                save_agent(self.agent, save_dir, metadata={
                     "observation_layout_hash": self.info.observation_layout_hash,
                     "train_avg_reward": self.info.train_avg_reward,
                     "steps_trained": self.info.steps_trained + len(self.buffer),

@@ -7,11 +7,9 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, cast, overload
+from typing import Any, Protocol, cast, overload
 
 import numpy as np
 import torch
@@ -20,9 +18,6 @@ from torch import nn
 from arl_planner.contract.config import Config, ConfigError, field
 from arl_planner.contract.config import from_dict as _from_dict
 from arl_planner.rl.networks import Actor, Critic
-
-if TYPE_CHECKING:
-    from arl_planner.rl.checkpoint import PolicyInfo
 
 NETWORK_FILES = ("actor", "critic", "actor_target", "critic_target")
 """The agent's four networks, as checkpoints and the update name them."""
@@ -502,17 +497,3 @@ class TD3:
         if actor_updates:
             stats["actor_loss"] = actor_sum.item() / actor_updates
         return stats
-
-    def save(self, directory: str | os.PathLike[str], *, metadata: Mapping[str, Any]) -> Path:
-        """Write a checkpoint directory (`checkpoint.save_agent`)."""
-        from arl_planner.rl.checkpoint import save_agent
-
-        return save_agent(self, directory, metadata=metadata)
-
-    @classmethod
-    def load(cls, directory: str | os.PathLike[str], *, expected_layout_hash: str | None,
-             device: str | None = None) -> tuple[TD3, PolicyInfo]:
-        """Restore an agent and its `PolicyInfo` (`checkpoint.load_agent`)."""
-        from arl_planner.rl.checkpoint import load_agent
-
-        return load_agent(directory, expected_layout_hash=expected_layout_hash, device=device)

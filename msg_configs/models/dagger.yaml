@@ -11,5 +11,5 @@ steps: 1
 lateral_reward: true
 scenario: [s1, s2, s3, s4, s5, objects]
 eval_episodes: 30
-td3: {hidden: [512, 512], batch_size: 256, lr: 0.0003}
+td3: {hidden: [256, 256], batch_size: 256, lr: 0.0003}
 dagger: {steering_weight: 1.0, expert_noise: 0.05, updates_per_round: 10000}

@@ -19,6 +19,7 @@ import torch
 import yaml
 
 from arl_planner.contract.observation import default_layout
+from arl_planner.rl.checkpoint import save_agent
 from arl_planner.rl.td3 import TD3, TD3Config
 
 REPO = Path(__file__).resolve().parents[2]
@@ -173,7 +174,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny untrained TD3 checkpoint with the current layout hash."""
     path = tmp_path_factory.mktemp("policy") / "tiny"
     torch.manual_seed(0)  # the same untrained driver in every run
-    TD3(59, 2, 1.0, TD3Config(hidden=(16, 16), batch_size=32)).save(path, metadata={
+    save_agent(TD3(59, 2, 1.0, TD3Config(hidden=(16, 16), batch_size=32)), path, metadata={
         "observation_layout_hash": default_layout().layout_hash, "train_avg_reward": 10.0,
         "steps_trained": 0})
     return path

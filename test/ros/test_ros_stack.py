@@ -735,11 +735,12 @@ def test_planner_refuses_to_save_into_the_package(children, checkpoint) -> None:
 
 
 def test_planner_refuses_a_policy_of_another_layout(probe, children, tmp_path) -> None:
+    from arl_planner.rl.checkpoint import save_agent
     from arl_planner.rl.td3 import TD3, TD3Config
 
-    bad = TD3(59, 2, 1.0, TD3Config(hidden=(4,), batch_size=8)).save(tmp_path / "bad", metadata={
-        "observation_layout_hash": "not-this-layout", "train_avg_reward": 0.0,
-        "steps_trained": 0})
+    bad = save_agent(TD3(59, 2, 1.0, TD3Config(hidden=(4,), batch_size=8)), tmp_path / "bad",
+                     metadata={"observation_layout_hash": "not-this-layout",
+                               "train_avg_reward": 0.0, "steps_trained": 0})
     status = probe.collect("planner_status", DiagnosticArray)
     children.start("planner", PLANNER, policy=bad)
     probe.wait_for(lambda: status, "the planner's status", 30)

@@ -10,7 +10,7 @@ from arl_planner.apps.evaluation import deploys_adaptively, evaluate, format_tab
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.model_variants import load_model
 from arl_planner.apps.ship import ship_policy
-from arl_planner.rl.td3 import TD3
+from arl_planner.rl.checkpoint import load_agent
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +43,7 @@ def test_resume_continues_the_step_count(run, tmp_path):
     longer = load_model(root / "tiny.yaml", {"steps": 600})
     summary = train_model(longer, tmp_path / "resumed", resume=root / "out" / "last", threads=1)
     assert summary["steps"] == 200 and summary["steps_trained"] == 600
-    _, info = TD3.load(tmp_path / "resumed" / "last", expected_layout_hash=None)
+    _, info = load_agent(tmp_path / "resumed" / "last", expected_layout_hash=None)
     assert info.steps_trained == 600
     with pytest.raises(ValueError, match="already has 600 steps"):
         train_model(longer, tmp_path / "again", resume=tmp_path / "resumed" / "last")
@@ -140,7 +140,7 @@ def test_ship_makes_a_checkpoint_a_shipped_policy_in_its_mode(run, tmp_path):
     assert sorted(p.name for p in shipped.iterdir()) == sorted(
         [p.name for p in last.iterdir()] + ["eval_static.json"])
     assert json.loads((shipped / "eval_static.json").read_text())["adaptive"] is False
-    TD3.load(shipped, expected_layout_hash=None)  # trainable: the adaptive mode needs it all
+    load_agent(shipped, expected_layout_hash=None)  # trainable: the adaptive mode needs it all
 
 
 def test_cli_ship_names_a_missing_checkpoint(tmp_path, capsys):

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from arl_planner.rl.checkpoint import load_agent, save_agent
 from arl_planner.rl.replay_buffer import ReplayBuffer
 from arl_planner.rl.td3 import TD3, TD3Config
 from arl_planner.rl.training import TrainingLoop
@@ -60,13 +61,13 @@ def test_a_loop_rebuilt_from_its_state_ends_where_the_uninterrupted_one_ends(tmp
     first.run(lambda record: record.total_steps < 300)
     stopped_at = first.result.total_steps
     assert 300 <= stopped_at < STEPS
-    agent.save(tmp_path / "agent", metadata={"observation_layout_hash": "-",
+    save_agent(agent, tmp_path / "agent", metadata={"observation_layout_hash": "-",
                                              "train_avg_reward": 0.0, "steps_trained": 0})
     buffer.save(tmp_path / "buffer.safetensors")
     state = json.loads(json.dumps(first.state_dict()))
     torch.manual_seed(12345)  # whatever happens in between, the state brings it back
 
-    agent, _ = TD3.load(tmp_path / "agent", expected_layout_hash=None)
+    agent, _ = load_agent(tmp_path / "agent", expected_layout_hash=None)
     env, agent, buffer = _parts(agent, ReplayBuffer.load(tmp_path / "buffer.safetensors"))
     second = TrainingLoop(env, agent, buffer, **SETTINGS)
     second.load_state_dict(state)
@@ -151,8 +152,8 @@ def test_arl_train_killed_and_started_again_ends_where_one_run_ends(tmp_path):
     logs = [(tmp_path / d / "progress.csv").read_text().splitlines() for d in ("whole", "killed")]
     assert [row.split(",")[:6] for row in logs[0]] == [row.split(",")[:6] for row in logs[1]]
     for name in ("last", "best"):
-        a, _ = TD3.load(tmp_path / "whole" / name, expected_layout_hash=None)
-        b, _ = TD3.load(tmp_path / "killed" / name, expected_layout_hash=None)
+        a, _ = load_agent(tmp_path / "whole" / name, expected_layout_hash=None)
+        b, _ = load_agent(tmp_path / "killed" / name, expected_layout_hash=None)
         for got, expected in zip(_weights(b), _weights(a), strict=True):
             assert torch.equal(got, expected), name
     # Training the finished run again returns its summary and trains nothing.

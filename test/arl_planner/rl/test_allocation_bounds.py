@@ -20,6 +20,7 @@ from arl_planner.rl.checkpoint import (
     load_policy,
     load_trainable,
     read_policy_info,
+    save_agent,
 )
 from arl_planner.rl.networks import MAX_PARAMETERS, Actor, Critic, check_size
 from arl_planner.rl.replay_buffer import MAX_BYTES, ReplayBuffer, buffer_bytes
@@ -55,9 +56,10 @@ def no_allocation(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.fixture
 def checkpoint(tmp_path: Path) -> Path:
     torch.manual_seed(0)
-    return TD3(default_layout().size, 2, 1.0, TD3Config(hidden=(8,), batch_size=8)).save(
-        tmp_path / "ckpt", metadata={"observation_layout_hash": default_layout().layout_hash,
-                                     "train_avg_reward": 1.0, "steps_trained": 0})
+    agent = TD3(default_layout().size, 2, 1.0, TD3Config(hidden=(8,), batch_size=8))
+    return save_agent(agent, tmp_path / "ckpt",
+                      metadata={"observation_layout_hash": default_layout().layout_hash,
+                                "train_avg_reward": 1.0, "steps_trained": 0})
 
 
 LOADERS = {
@@ -65,7 +67,6 @@ LOADERS = {
     "load_trainable": lambda p: load_trainable(p),
     "load_actor_only": lambda p: load_actor_only(p, expected_layout_hash=None),
     "load_agent": lambda p: load_agent(p, expected_layout_hash=None),
-    "TD3.load": lambda p: TD3.load(p, expected_layout_hash=None),
     "read_policy_info": lambda p: read_policy_info(p, expected_layout_hash=None),
 }
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from arl_planner.rl.checkpoint import CheckpointError, load_actor_only
+from arl_planner.rl.checkpoint import CheckpointError, load_actor_only, load_agent, save_agent
 from arl_planner.rl.td3 import TD3, TD3Config
 
 STATE_DIM, ACTION_DIM = 5, 2
@@ -43,7 +43,7 @@ def trained_agent() -> TD3:
 
 @pytest.fixture
 def checkpoint(tmp_path: Path) -> Path:
-    return trained_agent().save(tmp_path / "ckpt", metadata=METADATA)
+    return save_agent(trained_agent(), tmp_path / "ckpt", metadata=METADATA)
 
 
 def all_parameters(agent: TD3) -> list[torch.Tensor]:
@@ -53,11 +53,11 @@ def all_parameters(agent: TD3) -> list[torch.Tensor]:
 
 def test_round_trip_restores_actions_and_resumes_training(tmp_path: Path) -> None:
     agent = trained_agent()
-    path = agent.save(tmp_path / "ckpt", metadata=METADATA)
+    path = save_agent(agent, tmp_path / "ckpt", metadata=METADATA)
     assert sorted(p.name for p in path.iterdir()) == [
         "actor.safetensors", "actor_target.safetensors", "critic.safetensors",
         "critic_target.safetensors", "optim.safetensors", "policy.json"]
-    loaded, info = TD3.load(path, expected_layout_hash=LAYOUT)
+    loaded, info = load_agent(path, expected_layout_hash=LAYOUT)
     assert (info.observation_layout_hash, info.train_avg_reward, info.steps_trained) == (
         LAYOUT, 12.5, 3000)
     assert info.metadata == {"git_revision": "abc1234"}
@@ -76,8 +76,8 @@ def test_round_trip_restores_actions_and_resumes_training(tmp_path: Path) -> Non
 
 def test_resume_differs_without_optimiser_state(checkpoint: Path) -> None:
     # Guards the test above: a fresh Adam on the same weights would train differently.
-    reference, _ = TD3.load(checkpoint, expected_layout_hash=None)
-    fresh, _ = TD3.load(checkpoint, expected_layout_hash=None)
+    reference, _ = load_agent(checkpoint, expected_layout_hash=None)
+    fresh, _ = load_agent(checkpoint, expected_layout_hash=None)
     fresh.critic_optimizer.state.clear()
     for a in (reference, fresh):
         torch.manual_seed(7)
@@ -91,12 +91,12 @@ def test_load_actor_only_needs_actor_and_policy(checkpoint: Path, tmp_path: Path
     for name in ("actor.safetensors", "policy.json"):
         (slim / name).write_bytes((checkpoint / name).read_bytes())
     actor, info = load_actor_only(slim, expected_layout_hash=LAYOUT)
-    full, _ = TD3.load(checkpoint, expected_layout_hash=LAYOUT)
+    full, _ = load_agent(checkpoint, expected_layout_hash=LAYOUT)
     state = np.linspace(0, 1, STATE_DIM)
     np.testing.assert_array_equal(actor.act(state), full.select_action(state))
     assert info.state_dim == STATE_DIM and not actor.training
     with pytest.raises(CheckpointError, match=r"is missing critic\.safetensors"):
-        TD3.load(slim, expected_layout_hash=LAYOUT)
+        load_agent(slim, expected_layout_hash=LAYOUT)
 
 
 @pytest.mark.parametrize("name", ["actor.safetensors", "critic_target.safetensors",
@@ -104,7 +104,7 @@ def test_load_actor_only_needs_actor_and_policy(checkpoint: Path, tmp_path: Path
 def test_missing_file_is_named(checkpoint: Path, name: str) -> None:
     (checkpoint / name).unlink()
     with pytest.raises(CheckpointError, match=f"is missing {name}"):
-        TD3.load(checkpoint, expected_layout_hash=LAYOUT)
+        load_agent(checkpoint, expected_layout_hash=LAYOUT)
 
 
 def test_missing_directory(tmp_path: Path) -> None:
@@ -118,7 +118,7 @@ def test_shape_mismatch_names_tensor_and_shapes(checkpoint: Path) -> None:
     save_file(tensors, checkpoint / "critic.safetensors")
     with pytest.raises(CheckpointError,
                        match=r"tensor 'weights.1' has shape \(2, 16, 9\), expected \(2, 16, 8\)"):
-        TD3.load(checkpoint, expected_layout_hash=LAYOUT)
+        load_agent(checkpoint, expected_layout_hash=LAYOUT)
 
 
 def test_missing_and_unexpected_tensors_are_named(checkpoint: Path) -> None:
@@ -144,7 +144,7 @@ def test_non_finite_weight_is_named(checkpoint: Path, file: str) -> None:
     tensors[key].view(-1)[0] = float("nan")
     save_file(tensors, checkpoint / file)
     with pytest.raises(CheckpointError, match=f"tensor '{key}' has 1 non-finite values"):
-        TD3.load(checkpoint, expected_layout_hash=LAYOUT)
+        load_agent(checkpoint, expected_layout_hash=LAYOUT)
 
 
 def test_corrupt_json(checkpoint: Path) -> None:
@@ -156,7 +156,7 @@ def test_corrupt_json(checkpoint: Path) -> None:
 def test_corrupt_tensor_file(checkpoint: Path) -> None:
     (checkpoint / "critic.safetensors").write_bytes(b"\x00" * 5)
     with pytest.raises(CheckpointError, match=r"critic\.safetensors is not a readable"):
-        TD3.load(checkpoint, expected_layout_hash=LAYOUT)
+        load_agent(checkpoint, expected_layout_hash=LAYOUT)
 
 
 @pytest.mark.parametrize(
@@ -177,37 +177,38 @@ def test_malformed_policy_json(checkpoint: Path, edit, message: str) -> None:
     edit(policy)
     path.write_text(json.dumps(policy), encoding="utf-8")
     with pytest.raises(CheckpointError, match=message):
-        TD3.load(checkpoint, expected_layout_hash=LAYOUT)
+        load_agent(checkpoint, expected_layout_hash=LAYOUT)
 
 
 def test_save_requires_the_contract_metadata(tmp_path: Path) -> None:
     agent = trained_agent()
     with pytest.raises(ValueError, match="metadata is missing 'steps_trained'"):
-        agent.save(tmp_path, metadata={"observation_layout_hash": LAYOUT, "train_avg_reward": 1.0})
+        save_agent(agent, tmp_path,
+                   metadata={"observation_layout_hash": LAYOUT, "train_avg_reward": 1.0})
     with pytest.raises(ValueError, match="'train_avg_reward' must be a float, got 'high'"):
-        agent.save(tmp_path, metadata={**METADATA, "train_avg_reward": "high"})
+        save_agent(agent, tmp_path, metadata={**METADATA, "train_avg_reward": "high"})
     with pytest.raises(ValueError, match="metadata must be JSON-able"):
-        agent.save(tmp_path / "x", metadata={**METADATA, "when": object()})
+        save_agent(agent, tmp_path / "x", metadata={**METADATA, "when": object()})
     assert not (tmp_path / "x").exists()
 
 
 def test_untrained_agent_round_trips(tmp_path: Path) -> None:
     agent = TD3(STATE_DIM, ACTION_DIM, 2.0, TD3Config(hidden=(4,), batch_size=8))
-    path = agent.save(tmp_path / "fresh", metadata=METADATA)
-    loaded, info = TD3.load(path, expected_layout_hash=LAYOUT, device="cpu")
+    path = save_agent(agent, tmp_path / "fresh", metadata=METADATA)
+    loaded, info = load_agent(path, expected_layout_hash=LAYOUT, device="cpu")
     assert info.total_it == 0 and loaded.max_action == 2.0
     assert loaded.train(FixedBatch(), iterations=2)["actor_updates"] == 1
 
 
 def test_a_checkpoint_written_before_precision_still_loads_and_trains(tmp_path: Path) -> None:
     # Written before TD3Config.precision replaced bf16_autocast: read as the fp32 update.
-    path = TD3(59, 2, 1.0, TD3Config(hidden=(16, 16), batch_size=256, precision="fp32")).save(
-        tmp_path / "old", metadata=METADATA | {"observation_layout_hash": "x"})
+    fp32 = TD3(59, 2, 1.0, TD3Config(hidden=(16, 16), batch_size=256, precision="fp32"))
+    path = save_agent(fp32, tmp_path / "old", metadata=METADATA | {"observation_layout_hash": "x"})
     policy = json.loads((path / "policy.json").read_text())
     del policy["config"]["precision"]
     policy["config"]["bf16_autocast"] = False
     (path / "policy.json").write_text(json.dumps(policy))
-    agent, info = TD3.load(path, expected_layout_hash=None)
+    agent, info = load_agent(path, expected_layout_hash=None)
     assert info.config.precision == "fp32" and info.config.hidden == (16, 16)
     g = torch.Generator().manual_seed(0)
     batch = (torch.rand(256, 59, generator=g), torch.rand(256, 2, generator=g) * 2 - 1,
@@ -230,13 +231,13 @@ def test_load_policy_checks_layout_and_dimensions_always(tmp_path: Path) -> None
 
     layout = default_layout()
     # The right hash, other sizes: it would load, then fail on the first frame.
-    TD3(58, 2, 1.0, TD3Config(hidden=(8, 8))).save(tmp_path / "narrow", metadata={
+    save_agent(TD3(58, 2, 1.0, TD3Config(hidden=(8, 8))), tmp_path / "narrow", metadata={
         "observation_layout_hash": layout.layout_hash, "train_avg_reward": 0.0,
         "steps_trained": 0})
     for load in (load_policy, load_trainable):
         with pytest.raises(CheckpointError, match="maps 58 observations to 2 actions, expected 59"):
             load(tmp_path / "narrow")
-    TD3(59, 2, 1.0, TD3Config(hidden=(8, 8))).save(tmp_path / "other", metadata={
+    save_agent(TD3(59, 2, 1.0, TD3Config(hidden=(8, 8))), tmp_path / "other", metadata={
         "observation_layout_hash": "not-this-one", "train_avg_reward": 0.0, "steps_trained": 0})
     with pytest.raises(CheckpointError, match="trained on observation layout 'not-this-one'"):
         load_policy(tmp_path / "other")

@@ -10,7 +10,7 @@ import torch
 from arl_planner.contract.config import ConfigError, config_dir, load_yaml
 from arl_planner.contract.topics import default_topics, parse_topics
 from arl_planner.rl import online_learner
-from arl_planner.rl.checkpoint import PolicyInfo
+from arl_planner.rl.checkpoint import PolicyInfo, load_agent
 from arl_planner.rl.online_learner import OnlineLearner
 from arl_planner.rl.stream import FrameAssembler, Transition, TransitionCollector
 from arl_planner.rl.td3 import TD3, TD3Config
@@ -82,7 +82,7 @@ def test_learner_refuses_until_enough_transitions_then_swaps_a_new_actor(tmp_pat
     assert learner.version == 1 and learner.updates_done == 5 and learner.actor is not old
     assert learner.state == "idle" and "saved to" in learner.last_message
     assert trims == [1]  # the session gave its freed heap back
-    _, saved = TD3.load(tmp_path / "saved", expected_layout_hash="h")
+    _, saved = load_agent(tmp_path / "saved", expected_layout_hash="h")
     assert saved.steps_trained == 15 and saved.metadata["policy_version"] == 1
 
 
