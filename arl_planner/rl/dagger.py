@@ -53,6 +53,12 @@ class DaggerConfig(Config):
     lr: float = field(default=1e-3, gt=0.0, doc="Adam learning rate of the learner")
     steering_weight: float = field(
         default=4.0, gt=0.0, doc="weight of the steering error against the throttle's")
+    throttle_quantile: float | None = field(
+        default=None, gt=0.0, le=0.95,
+        doc="fit this quantile of the teacher's throttle (pinball loss) instead of its mean "
+            "(squared error): below 0.5 the student brakes where the teacher brakes in a "
+            "good share of the states that look alike to it, instead of averaging braking "
+            "and cruising")
     max_episode_steps: int = field(
         default=3000, ge=1,
         doc="a collection episode is cut after this many steps (a learner that stands still)")
@@ -180,7 +186,8 @@ def collect(config: DaggerConfig, beta: float, *, reset: Reset, step: Step,
 def fit(actor: nn.Module, optimizer: torch.optim.Optimizer, dataset: ReplayBuffer,
         config: DaggerConfig, rng: np.random.Generator) -> dict[str, float]:
     """``config.updates_per_round`` Adam steps of the weighted squared error between the
-    learner's actions and the teacher's labels; returns the mean losses of the last tenth."""
+    learner's actions and the teacher's labels (the throttle's pinball loss instead, with
+    ``throttle_quantile``); returns the mean losses of the last tenth."""
     weights = torch.tensor([config.steering_weight, 1.0])
     for group in optimizer.param_groups:
         group["lr"] = config.lr
@@ -188,8 +195,14 @@ def fit(actor: nn.Module, optimizer: torch.optim.Optimizer, dataset: ReplayBuffe
     sums = torch.zeros(2)
     for update in range(config.updates_per_round):
         states, labels = dataset.sample(config.batch_size, rng)[:2]
-        errors = ((actor(states) - labels) ** 2).mean(dim=0)
-        loss = (errors * weights).sum() / weights.sum()
+        residual = labels - actor(states)
+        errors = (residual ** 2).mean(dim=0)
+        terms = errors
+        if config.throttle_quantile is not None:
+            tau, throttle = config.throttle_quantile, residual[:, 1]
+            terms = torch.stack([errors[0],
+                                 torch.maximum(tau * throttle, (tau - 1.0) * throttle).mean()])
+        loss = (terms * weights).sum() / weights.sum()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

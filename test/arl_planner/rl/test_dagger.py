@@ -137,3 +137,22 @@ def test_ignored_inputs_stay_unread_through_training():
 def test_an_unknown_ignored_input_is_refused_by_name():
     with pytest.raises(ValueError, match=r"\['speeed'\] are not observation values"):
         ignore_inputs(Actor(3, 2, 1.0, (4,)), ("speeed",), ["a", "b", "speed"])
+
+
+def test_a_throttle_quantile_fits_the_cautious_side_of_ambiguous_labels():
+    # One state, two labels: the teacher brakes (-1) a third of the time and cruises (+1).
+    dataset = ReplayBuffer(1, 2, 300, seed=0)
+    states = np.zeros((300, 1), np.float32)
+    labels = np.stack([np.zeros(300), np.where(np.arange(300) % 3 == 0, -1.0, 1.0)], axis=1)
+    dataset.add_batch(states, labels, states, np.zeros(300), np.zeros(300))
+
+    def fitted(quantile):
+        torch.manual_seed(0)
+        actor = Actor(1, 2, 1.0, (8,))
+        fit(actor, torch.optim.Adam(actor.parameters()), dataset,
+            DaggerConfig(updates_per_round=1500, lr=1e-2, throttle_quantile=quantile),
+            np.random.default_rng(0))
+        return float(actor.act(np.zeros(1, np.float32))[1])
+
+    assert fitted(None) == pytest.approx(1 / 3, abs=0.1)  # the mean: neither brakes nor cruises
+    assert fitted(0.25) < -0.5  # a quarter-quantile: brakes
