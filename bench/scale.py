@@ -34,7 +34,8 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 import torch
 
 from arl_planner.apps import distributed as dist
-from arl_planner.apps.evaluation import evaluate
+from arl_planner.apps.distributed import evaluate
+from arl_planner.apps.ray_session import ray_session
 
 GOAL_SPEEDUP_2 = 1.7
 GOAL_OVERHEAD = 0.05
@@ -63,7 +64,7 @@ def _task_overhead(count: int) -> dict:
 def _ray_run(job: dist.EvalJob, serial: dict, *, workers: int = 1, address: str | None = None,
              chunk: int | None, overhead_tasks: int) -> dict:
     start = time.perf_counter()
-    with dist.ray_session(workers, address) as session:
+    with ray_session(workers, address) as session:
         sweep_start = time.perf_counter()
         # On the session just opened (even for one worker, which arl eval runs serially).
         report = dist.evaluate_sweep([job], address=session.address, chunk=chunk,

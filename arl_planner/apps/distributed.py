@@ -33,7 +33,6 @@ from __future__ import annotations
 import atexit
 import contextlib
 import hashlib
-import logging
 import math
 import os
 import shutil
@@ -42,7 +41,7 @@ import tempfile
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,7 +49,8 @@ from typing import Any
 from arl_planner.apps.evaluation import (
     RULE_DRIVERS,
     Chunk,
-    evaluate,
+    deploys_adaptively,
+    evaluate_here,
     make_driver,
     make_report,
     run_chunk,
@@ -58,119 +58,22 @@ from arl_planner.apps.evaluation import (
 )
 from arl_planner.apps.experiment import RESUME_DIR
 from arl_planner.apps.model_variants import ModelConfig
+from arl_planner.apps.ray_session import MAX_RETRIES, Session, is_serial, ray_session
 from arl_planner.apps.recipes import train_run
 from arl_planner.rl.checkpoint import OPTIM_FILE, POLICY_FILE
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.rl.td3 import NETWORK_FILES
 
-MAX_RETRIES = 3
-"""Ray retries of a task whose worker died (system failures; the task's own errors are not
-retried)."""
 MAX_CHUNK = 10
 """The default chunk of a static sweep is at most this many maps: small enough to balance the
 load at the end of a sweep, large enough that a task's overhead is a small part of it."""
 TASKS_PER_CPU = 8
 """A static sweep's default chunk gives at least this many tasks per CPU of the cluster."""
-LOCAL_OBJECT_STORE = 256 * 2 ** 20
-"""Object store of a local Ray (bytes): it holds policies and episode records, a few MB."""
 RUNS_MARKER = ".arl-runs-token"
 """Written by the driver in the runs directory; a training task that cannot read the same token
 does not see the driver's storage."""
 ACTOR_FILES = (POLICY_FILE, "actor.safetensors")
 AGENT_FILES = (POLICY_FILE, *(f"{n}.safetensors" for n in NETWORK_FILES), OPTIM_FILE)
-
-
-def check_backend(workers: int, address: str | None) -> None:
-    """Refuse a worker count below 1, or ``workers`` together with an address (a cluster's
-    CPUs decide how many tasks run at once)."""
-    if not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    if address is not None and workers != 1:
-        raise ValueError(f"--workers {workers} starts a local Ray; with --ray-address "
-                         f"{address} the cluster's CPUs decide how many tasks run at once: "
-                         "give one or the other")
-    if address is not None and not address.strip():
-        raise ValueError("the Ray address is empty; give HOST:PORT, ray://HOST:PORT or auto")
-
-
-def is_serial(workers: int, address: str | None) -> bool:
-    """Whether the work runs in this process, without Ray."""
-    check_backend(workers, address)
-    return workers == 1 and address is None
-
-
-@dataclass(frozen=True)
-class Session:
-    """The Ray this process is connected to.
-
-    Attributes:
-        address: The cluster's address (GCS), or None.
-        cpus: CPUs of the whole cluster when connected.
-        start_s: Seconds that connecting (or starting a local Ray) took; 0 if already connected.
-        started: Whether this session connected and so disconnects (and stops a local Ray).
-    """
-
-    address: str | None
-    cpus: int
-    start_s: float
-    started: bool
-
-
-@contextlib.contextmanager
-def _without_ray_address(keep: bool) -> Iterator[None]:
-    # Ray prefers RAY_ADDRESS to every address it is given; only "auto" should honour it.
-    saved = None if keep else os.environ.pop("RAY_ADDRESS", None)
-    try:
-        yield
-    finally:
-        if saved is not None:
-            os.environ["RAY_ADDRESS"] = saved
-
-
-@contextlib.contextmanager
-def ray_session(workers: int = 1, address: str | None = None) -> Iterator[Session]:
-    """Connect to Ray for the duration of the ``with``: a local Ray of ``workers`` CPUs started
-    (and stopped after) here, or the cluster at ``address`` (``"auto"``: ``RAY_ADDRESS``, else
-    a Ray started on this machine with ``ray start``). An existing connection of this process
-    is used as it is, and left open.
-
-    Ray's token authentication stays as Ray sets it (on by default for a local Ray; a cluster's
-    nodes and drivers share its token, see docs/cluster.md).
-    """
-    check_backend(workers, address)
-    import ray
-
-    if ray.is_initialized():
-        yield Session(_gcs_address(), int(ray.cluster_resources().get("CPU", 0)), 0.0, False)
-        return
-    start = time.perf_counter()
-    with _without_ray_address(keep=address == "auto"):
-        if address is None:
-            # "local": a Ray of its own, even where `ray start` left one running here.
-            ray.init(address="local", num_cpus=workers, include_dashboard=False,
-                     logging_level=logging.WARNING, object_store_memory=LOCAL_OBJECT_STORE)
-        else:
-            try:
-                ray.init(address=address, logging_level=logging.WARNING)
-            except ConnectionError as exc:
-                raise ConnectionError(
-                    f"{exc}. If the cluster is up and uses token authentication (Ray's "
-                    "default), this process needs its token: RAY_AUTH_MODE=token, and the "
-                    "head's token in ~/.ray/auth_token or RAY_AUTH_TOKEN (docs/cluster.md)"
-                ) from exc
-    try:
-        session = Session(_gcs_address(), int(ray.cluster_resources().get("CPU", 0)),
-                          time.perf_counter() - start, True)
-        yield session
-    finally:
-        ray.shutdown()
-
-
-def _gcs_address() -> str | None:
-    import ray
-
-    context = ray.get_runtime_context()
-    return getattr(context, "gcs_address", None)
 
 
 # --- policies through the object store ---------------------------------------------------------
@@ -222,7 +125,7 @@ def unpack_policy(payload: PolicyPayload) -> str | Path:
 
 @dataclass(frozen=True)
 class EvalJob:
-    """One :func:`arl_planner.apps.evaluation.evaluate` call of a sweep."""
+    """One :func:`evaluate` call of a sweep."""
 
     policy: str | Path
     scenarios: tuple[str, ...]
@@ -258,15 +161,43 @@ def _chunks(episodes: int, size: int) -> list[tuple[int, int]]:
     return [(start, min(start + size, episodes)) for start in range(0, episodes, size)]
 
 
+def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
+             adaptive: bool | None = None, seed: int = 0, progress: bool = True,
+             workers: int = 1, ray_address: str | None = None, chunk: int | None = None,
+             threads: int | None = None, steering_alpha: float = 1.0) -> dict[str, Any]:
+    """Evaluate ``policy`` on each scenario for ``episodes`` held-out maps: in this process
+    (``workers`` 1 and no ``ray_address``: :func:`evaluate_here`, Ray is not imported), or on
+    a local Ray of ``workers`` CPUs started and stopped here, or the cluster at ``ray_address``
+    (``"auto"``: ``RAY_ADDRESS``, else a cluster started on this machine), in tasks of
+    ``chunk`` maps of one scenario. A static evaluation's records are the serial ones, bit for
+    bit. The report is :func:`evaluate_here`'s, plus ``"distributed"`` on Ray (tasks, chunk
+    size, work per node).
+
+    Raises:
+        ValueError: As :func:`evaluate_here`, and for a bad worker count or address.
+    """
+    if episodes <= 0:
+        raise ValueError(f"episodes is {episodes}, expected a positive number")
+    if is_serial(workers, ray_address):
+        return evaluate_here(policy, scenarios, episodes, adaptive=adaptive, seed=seed,
+                             progress=progress, steering_alpha=steering_alpha)
+    if adaptive is None:
+        adaptive = deploys_adaptively(policy)
+    job = EvalJob(policy, tuple(scenarios), episodes, adaptive, seed, steering_alpha)
+    return evaluate_sweep([job], workers=workers, address=ray_address, chunk=chunk,
+                          threads=threads, progress=progress)[0]
+
+
 def evaluate_sweep(jobs: Sequence[EvalJob], *, workers: int = 1, address: str | None = None,
                    chunk: int | None = None, threads: int | None = None, progress: bool = True,
                    on_report: Callable[[int, dict[str, Any]], None] | None = None
                    ) -> list[dict[str, Any]]:
-    """Evaluate every job; return their reports (as :func:`evaluate` writes them), in order.
+    """Evaluate every job; return their reports (as :func:`evaluate_here` writes them), in
+    order.
 
     Args:
         workers, address: Where: see :func:`ray_session`; ``workers`` 1 and no address is the
-            serial path (each job is :func:`evaluate` in this process).
+            serial path (each job is :func:`evaluate_here` in this process).
         chunk: Maps per task (default: :func:`default_chunk` for static jobs, the whole
             scenario for adaptive ones, whose results depend on it).
         threads: CPUs (and torch threads) of each task (default 1).
@@ -288,8 +219,9 @@ def evaluate_sweep(jobs: Sequence[EvalJob], *, workers: int = 1, address: str | 
     if is_serial(workers, address):
         reports = []
         for index, job in enumerate(jobs):
-            report = evaluate(job.policy, list(job.scenarios), job.episodes,
-                              adaptive=job.adaptive, seed=job.seed, progress=progress)
+            report = evaluate_here(job.policy, list(job.scenarios), job.episodes,
+                                   adaptive=job.adaptive, seed=job.seed, progress=progress,
+                                   steering_alpha=job.steering_alpha)
             if on_report is not None:
                 on_report(index, report)
             reports.append(report)

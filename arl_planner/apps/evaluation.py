@@ -275,26 +275,20 @@ def deploys_adaptively(policy: str | Path) -> bool:
     return metadata.get("deployment", metadata.get("training")) == "adaptive"
 
 
-def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
-             adaptive: bool | None = None, seed: int = 0, progress: bool = True,
-             workers: int = 1, ray_address: str | None = None, chunk: int | None = None,
-             threads: int | None = None, steering_alpha: float = 1.0) -> dict[str, Any]:
+def evaluate_here(policy: str | Path, scenarios: list[str], episodes: int, *,
+                  adaptive: bool | None = None, seed: int = 0, progress: bool = True,
+                  steering_alpha: float = 1.0) -> dict[str, Any]:
     """Evaluate ``policy`` (see :func:`make_driver`, which ``steering_alpha`` goes to) on each
-    scenario for ``episodes`` held-out maps, with the adaptive module when ``adaptive``
-    (default: :func:`deploys_adaptively`).
-
-    With ``workers`` 1 and no ``ray_address`` the episodes run here, one after another (Ray is
-    not imported). Otherwise they run on Ray (:func:`arl_planner.apps.distributed.evaluate_sweep`):
-    a local Ray of ``workers`` CPUs started and stopped here, or the cluster at ``ray_address``
-    (``"auto"``: ``RAY_ADDRESS``, else a cluster started on this machine), in tasks of ``chunk``
-    maps of one scenario. A static evaluation's records are the serial ones, bit for bit.
+    scenario for ``episodes`` held-out maps in this process, one episode after another, with
+    the adaptive module when ``adaptive`` (default: :func:`deploys_adaptively`). On Ray:
+    :func:`arl_planner.apps.distributed.evaluate`.
 
     Returns:
         ``{"policy", "driver", "adaptive", "steering_alpha", "episodes", "seed", "scenarios":
         {name: summary}}``
         where each summary is :func:`arl_planner.rl.metrics.summarise`'s dict (outcome counts and
         rates with 95 % Wilson intervals, mean episode length in steps, ...), plus adaptive
-        statistics; on Ray also ``"distributed"`` (tasks, chunk size, work per node).
+        statistics.
 
     Raises:
         ValueError: If ``episodes`` is not positive, ``adaptive`` is asked of a rule-based
@@ -304,12 +298,6 @@ def evaluate(policy: str | Path, scenarios: list[str], episodes: int, *,
         raise ValueError(f"episodes is {episodes}, expected a positive number")
     if adaptive is None:
         adaptive = deploys_adaptively(policy)
-    if workers != 1 or ray_address is not None:
-        from arl_planner.apps.distributed import EvalJob, evaluate_sweep
-
-        job = EvalJob(policy, tuple(scenarios), episodes, adaptive, seed, steering_alpha)
-        return evaluate_sweep([job], workers=workers, address=ray_address, chunk=chunk,
-                              threads=threads, progress=progress)[0]
     # Refuses a bad policy or alpha before any episode.
     driver = make_driver(policy, adaptive=adaptive, steering_alpha=steering_alpha)
     name, results = driver.name, {}

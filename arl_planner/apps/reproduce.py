@@ -421,11 +421,10 @@ def reproduce(runs: Path, *, budget: str = "quarter", recipe: str = "paper",
         EvalJob,
         TrainRun,
         evaluate_sweep,
-        is_serial,
-        ray_session,
         run_finished,
         train_runs,
     )
+    from arl_planner.apps.ray_session import is_serial, ray_session
 
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")

@@ -119,7 +119,7 @@ def seed_study(model_name: str, seeds: int, runs: Path, *, scenarios: list[str],
     Raises:
         ValueError: For a non-positive seed or episode count, or an unknown checkpoint name.
     """
-    from arl_planner.apps.evaluation import evaluate
+    from arl_planner.apps.distributed import evaluate
     from arl_planner.apps.model_variants import load_model
     from arl_planner.apps.recipes import train_run
 

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from arl_planner.apps.evaluation import evaluate
+from arl_planner.apps.distributed import evaluate
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.reproduce import (
     CHECKPOINT,

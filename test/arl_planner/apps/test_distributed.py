@@ -18,9 +18,10 @@ import pytest
 
 from arl_planner.apps import distributed as dist
 from arl_planner.apps.cli import main
-from arl_planner.apps.evaluation import evaluate
+from arl_planner.apps.distributed import evaluate
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.model_variants import load_model
+from arl_planner.apps.ray_session import check_backend
 
 SCENARIOS = ["straight", "s1"]
 MAPS = 4
@@ -211,7 +212,7 @@ def test_a_task_that_does_not_see_the_runs_directory_refuses(tmp_path):
 
 
 def test_workers_one_is_serial_and_never_imports_ray():
-    code = ("import sys; from arl_planner.apps.evaluation import evaluate; "
+    code = ("import sys; from arl_planner.apps.distributed import evaluate; "
             "r = evaluate('default', ['straight'], 1, adaptive=False, progress=False, "
             "workers=1); assert 'distributed' not in r; "
             "assert 'ray' not in sys.modules, 'ray imported'; print('serial')")
@@ -228,7 +229,7 @@ def test_the_command_line_refuses_bad_ray_arguments(capsys):
         main(["reproduce", "--workers", "0"])
     assert "0 is not positive" in capsys.readouterr().err
     with pytest.raises(ValueError, match="the cluster's CPUs decide"):
-        dist.check_backend(2, "auto")
+        check_backend(2, "auto")
 
 
 def test_reproduce_on_a_local_ray_gives_the_serial_table(tmp_path, monkeypatch):

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from arl_planner.apps.cli import main
-from arl_planner.apps.evaluation import deploys_adaptively, evaluate, format_table, make_driver
+from arl_planner.apps.evaluation import deploys_adaptively, format_table, make_driver
+from arl_planner.apps.evaluation import evaluate_here as evaluate
 from arl_planner.apps.experiment import train_model
 from arl_planner.apps.model_variants import load_model
 from arl_planner.apps.ship import ship_policy
