@@ -426,6 +426,13 @@ class ExpertDriver(Config):
                                           ego.LENGTH, np.deg2rad(limits.max_steering_deg))
         return np.clip(np.array([-steering, throttle]), -1.0, 1.0)  # REP 103 steers left
 
+    def adopt_lane(self, world: World) -> None:
+        """Take the lane the ego is in as the chosen one, for a labeller whose student drove the
+        car into it: the expert would steer back to the lane it had chosen, a choice no
+        observation shows, and the student would learn contradicting labels."""
+        if world is self._world:
+            self._target = min(world.local.lane, world.road.lane_count)
+
     def _choose(self, world: World, current: int, gaps: dict[int, Gaps], speed: float,
                 desired: float, hold: bool) -> None:
         """Update the target lane: MOBIL's incentive and safety criterion, with hysteresis;

@@ -197,10 +197,18 @@ def train_dagger(model: ModelConfig, out: Path, *, threads: int | None = None,
         obs, _ = env.reset()
         return obs, _scenario_name(env)
 
+    last_lane: list[tuple[int, int]] = []  # (id of the world, the ego's lane) at the last label
+
     def teacher() -> np.ndarray:
         current = env.current if isinstance(env, ScenarioMixture) else env
         assert current is not None
-        return expert.act(cast(World, current.world))
+        world = cast(World, current.world)
+        if config.teacher_adopts_lane:
+            here = (id(world), world.local.lane)
+            if last_lane and last_lane[0][0] == here[0] and last_lane[0] != here:
+                expert.adopt_lane(world)
+            last_lane[:] = [here]
+        return expert.act(world)
 
     start = time.perf_counter() - state["wall_s"]
     for index in range(len(state["rounds"]), config.rounds):

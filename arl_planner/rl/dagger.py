@@ -53,6 +53,11 @@ class DaggerConfig(Config):
     lr: float = field(default=1e-3, gt=0.0, doc="Adam learning rate of the learner")
     steering_weight: float = field(
         default=4.0, gt=0.0, doc="weight of the steering error against the throttle's")
+    teacher_adopts_lane: bool = field(
+        default=False,
+        doc="when the car enters a lane the teacher had not chosen (the student or the noise "
+            "drove it there), the teacher takes that lane as its choice instead of steering "
+            "back to its own, which no observation shows")
     throttle_quantile: float | None = field(
         default=None, gt=0.0, le=0.95,
         doc="fit this quantile of the teacher's throttle (pinball loss) instead of its mean "

@@ -139,6 +139,22 @@ def test_it_yields_to_a_vehicle_crossing_its_path():
     assert not any(hits)
 
 
+@pytest.mark.parametrize("adopt", [False, True])
+def test_a_labeller_adopts_the_lane_a_student_drove_into(adopt):
+    world, expert = _straight_world(), ExpertDriver()
+    for _ in range(15):  # the expert drives a while in lane 0, then a student swerves right
+        world.step(expert.act(world))
+    while world.local.lane == 0:
+        expert.act(world)  # labels what the student does not follow
+        world.step(np.array([-0.3, 0.3]))
+        if adopt and world.local.lane == 1:
+            expert.adopt_lane(world)
+    lanes = []
+    _drive(world, expert, 40, lambda w: lanes.append(w.local.lane))
+    # The adopted lane is kept; else the expert steers back to the one it had chosen.
+    assert lanes[-1] == (1 if adopt else 0)
+
+
 def test_it_never_drives_faster_than_the_top_speed():
     world = _straight_world(max_speed_kmh=25.0)
     world.ego.MAX_SPEED = np.inf   # the expert alone keeps to the limit, not the simulator
