@@ -60,6 +60,7 @@ from arl_planner.apps.experiment import RESUME_DIR
 from arl_planner.apps.model_variants import ModelConfig
 from arl_planner.apps.ray_session import MAX_RETRIES, Session, is_serial, ray_session
 from arl_planner.apps.recipes import train_run
+from arl_planner.bag.progress import progress as progress_bar
 from arl_planner.rl.checkpoint import OPTIM_FILE, POLICY_FILE
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.rl.td3 import NETWORK_FILES
@@ -236,7 +237,6 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
                   progress: bool,
                   on_report: Callable[[int, dict[str, Any]], None] | None) -> list[dict[str, Any]]:
     import ray
-    from tqdm import tqdm
 
     from arl_sim_bridge.scenario import load_scenario
 
@@ -269,9 +269,9 @@ def _sweep_on_ray(jobs: list[EvalJob], session: Session, chunk: int | None, thre
     nodes: dict[int, Counter[str]] = {i: Counter() for i in range(len(jobs))}
     task_s: Counter[int] = Counter()
     reports: dict[int, dict[str, Any]] = {}
-    bar = tqdm(total=sum(j.episodes * len(j.scenarios) for j in jobs), unit="episode",
-               desc=f"evaluating on Ray ({tasks} tasks, {session.cpus} CPUs)",
-               disable=not progress, file=sys.stderr, dynamic_ncols=True, mininterval=1.0)
+    bar = progress_bar(sum(j.episodes * len(j.scenarios) for j in jobs), unit="episode",
+                       desc=f"evaluating on Ray ({tasks} tasks, {session.cpus} CPUs)",
+                       disable=not progress, file=sys.stderr)
     try:
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)

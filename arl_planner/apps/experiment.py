@@ -28,6 +28,7 @@ import torch
 from arl_planner.apps.model_variants import ModelConfig
 from arl_planner.bag.metadata import git_revision
 from arl_planner.bag.plots import pyplot
+from arl_planner.bag.progress import progress
 from arl_planner.contract.observation import default_layout
 from arl_planner.rl.checkpoint import load_trainable, save_agent
 from arl_planner.rl.replay_buffer import ReplayBuffer
@@ -63,7 +64,6 @@ class _RunLog:
 
     def __post_init__(self) -> None:
         from torch.utils.tensorboard import SummaryWriter
-        from tqdm import tqdm
 
         self.directory.mkdir(parents=True, exist_ok=True)
         episodes, evals = self.directory / "progress.csv", self.directory / "evaluations.csv"
@@ -84,8 +84,7 @@ class _RunLog:
                                     "scenario"])
             self.evals.writerow(["total_steps", "avg_reward", "avg_steps"])
         self.tb = SummaryWriter(str(self.directory / "tb"), purge_step=done or None)
-        self.bar = tqdm(total=self.total_steps, initial=done, unit="step", dynamic_ncols=True,
-                        mininterval=2.0, file=sys.stderr)
+        self.bar = progress(self.total_steps, initial=done, unit="step", file=sys.stderr)
         self.start = time.perf_counter() - self.wall_s
 
     def elapsed(self) -> float:

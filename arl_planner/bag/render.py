@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from arl_planner.bag.bag import BagError, decode, iter_messages, open_bag
+from arl_planner.bag.progress import progress as progress_bar
 from arl_planner.contract.config import config_dir, load_yaml
 from arl_planner.contract.topics import RecordedNames, default_topics
 from arl_planner.ros import ros_io
@@ -526,7 +527,6 @@ def render_episode(path: Path, out: Path | None = None, *, episode: int | None =
         BagError: If the bag has no such episode (see :func:`load_episode`).
         ValueError: If ``out`` is not .mp4 or .gif, or MP4 is asked without ffmpeg.
     """
-    from tqdm import tqdm
 
     if out is not None:
         _check_out(out)
@@ -547,8 +547,10 @@ def render_episode(path: Path, out: Path | None = None, *, episode: int | None =
 
     def frames() -> Iterator[np.ndarray]:
         nonlocal draw_s
-        for index in tqdm(indices, desc=f"render episode {ep.episode}", unit="frame",
-                          disable=not progress):
+        bar = progress_bar(len(indices), desc=f"render episode {ep.episode}", unit="frame",
+                           disable=not progress)
+        for index in indices:
+            bar.update(1)
             if index not in cache:
                 t0 = time.perf_counter()
                 image = renderer.frame(index)
@@ -558,6 +560,7 @@ def render_episode(path: Path, out: Path | None = None, *, episode: int | None =
             if on_frame is not None:
                 on_frame(index)
             yield cache[index]
+        bar.close()
 
     encode_start = time.perf_counter()
     if suffix == ".mp4":
