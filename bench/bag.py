@@ -26,8 +26,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from arl_planner.apps.offline_recording import record_offline
 from arl_planner.apps.stack import StackOptions, run_stack
-from arl_planner.bag.bag import BagWriter, decode, iter_messages, open_bag
+from arl_planner.bag.bag import decode
 from arl_planner.bag.bag_eval import evaluate_bag
+from arl_planner.bag.bag_read import iter_messages, open_bag
+from arl_planner.bag.bag_write import BagWriter
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.ros import ros_io
 

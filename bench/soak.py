@@ -98,7 +98,9 @@ from mcap.reader import make_reader
 from rclpy.executors import SingleThreadedExecutor
 
 from arl_planner.apps.stack import NODES, RECORDER, Processes, isolated_domain_id, ros_env
-from arl_planner.bag.bag import BagError, BagWriter, decode, iter_messages, open_bag
+from arl_planner.bag.bag import BagError, decode
+from arl_planner.bag.bag_read import iter_messages, open_bag
+from arl_planner.bag.bag_write import BagWriter
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.ros import ros_io

@@ -26,7 +26,8 @@ def _check_transforms(bag: Path) -> int:
     """The bag's /tf holds one map -> base_link transform per odometry message, at its stamp
     and pose, and /tf_static the sensors' mounting once, before any other transform, both as
     tf2_msgs/TFMessage; returns the number of /tf messages."""
-    from arl_planner.bag.bag import decode, iter_messages, open_bag
+    from arl_planner.bag.bag import decode
+    from arl_planner.bag.bag_read import iter_messages, open_bag
     from arl_planner.contract.topics import default_topics
     from arl_planner.ros import ros_io
     from arl_planner.ros.transforms import TF, TF_STATIC, TF_TYPE, read_transforms

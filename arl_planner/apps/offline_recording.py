@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from rclpy.serialization import serialize_message
 
-from arl_planner.bag.bag import BagWriter
+from arl_planner.bag.bag_write import BagWriter
 from arl_planner.bag.metadata import RunMetadata
 from arl_planner.contract.frame import Frame
 from arl_planner.contract.observation import build_observation, default_layout

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from arl_planner.bag.bag import BagError, BagScan, decode, iter_messages, open_bag
+from arl_planner.bag.bag import BagError, decode
+from arl_planner.bag.bag_read import BagScan, iter_messages, open_bag
 from arl_planner.bag.metadata import RunMetadata
 from arl_planner.bag.plots import pyplot
 from arl_planner.contract.observation import ObservationError, build_observation, default_layout

@@ -14,7 +14,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from arl_planner.bag.bag import BagError, iter_messages, open_bag
+from arl_planner.bag.bag import BagError
+from arl_planner.bag.bag_read import iter_messages, open_bag
 
 
 def play_bag(path: Path, *, rate: float = 1.0, topics: list[str] | None = None,

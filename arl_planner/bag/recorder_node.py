@@ -1,7 +1,7 @@
 """``arl_recorder`` node: records topics to a rosbag2 directory with MCAP storage under ``bags/``.
 
 Subscriptions take the raw CDR bytes (``raw=True``), which go into the bag unchanged
-(:class:`arl_planner.bag.bag.BagWriter`). The stack's topics (``msg_configs/topics.yaml``) are
+(:class:`arl_planner.bag.bag_write.BagWriter`). The stack's topics (``msg_configs/topics.yaml``) are
 subscribed at once with their QoS; any other topic in the ``topics`` parameter is subscribed
 as soon as discovery tells its type. SIGINT and SIGTERM close the bag; a chunk ends every
 ``flush_period`` seconds, so after a ``kill -9`` the MCAP file is readable up to its last complete
@@ -33,7 +33,8 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
-from arl_planner.bag.bag import BagWriteError, BagWriter, check_run_name, default_run_name
+from arl_planner.bag.bag import check_run_name, default_run_name
+from arl_planner.bag.bag_write import BagWriteError, BagWriter
 from arl_planner.bag.metadata import RunMetadata
 from arl_planner.contract.topics import QosSpec, default_topics, namespaced
 from arl_planner.ros import params, ros_io

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from arl_planner.bag.bag import BagError, decode, iter_messages, open_bag
+from arl_planner.bag.bag import BagError, decode
+from arl_planner.bag.bag_read import iter_messages, open_bag
 from arl_planner.bag.progress import progress as progress_bar
 from arl_planner.contract.config import config_dir, load_yaml
 from arl_planner.contract.topics import RecordedNames, default_topics

@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from rosbags.typesys import Stores, get_typestore
 
 from arl_planner.apps.stack import StackOptions, run_stack
-from arl_planner.bag.bag import iter_messages, open_bag
+from arl_planner.bag.bag_read import iter_messages, open_bag
 from arl_planner.bag.metadata import RUN_RECORD, VERSIONS_RECORD
 from arl_planner.contract.topics import default_topics
 from arl_planner.ros.transforms import TF_TYPE

@@ -17,8 +17,9 @@ from rclpy.duration import Duration
 
 from arl_planner.apps.offline_recording import record_offline
 from arl_planner.apps.stack import StackOptions, run_stack
-from arl_planner.bag.bag import decode, iter_messages, open_bag
+from arl_planner.bag.bag import decode
 from arl_planner.bag.bag_eval import evaluate_bag
+from arl_planner.bag.bag_read import iter_messages, open_bag
 from arl_planner.bag.metadata import RUN_RECORD, VERSIONS_RECORD, git_revision
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics
 from arl_planner.ros import ros_io

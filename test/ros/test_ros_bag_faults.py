@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 from sensor_msgs.msg import LaserScan
 
-from arl_planner.bag.bag import decode, iter_messages, open_bag
+from arl_planner.bag.bag import decode
+from arl_planner.bag.bag_read import iter_messages, open_bag
 from arl_planner.contract.topics import default_topics
 from arl_planner.ros import ros_io
 

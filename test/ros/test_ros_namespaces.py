@@ -14,8 +14,9 @@ from rcl_interfaces.srv import GetParameters
 
 from arl_planner.apps.offline_recording import record_offline
 from arl_planner.apps.stack import StackOptions, run_stack
-from arl_planner.bag.bag import decode, iter_messages, open_bag
+from arl_planner.bag.bag import decode
 from arl_planner.bag.bag_eval import evaluate_bag
+from arl_planner.bag.bag_read import iter_messages, open_bag
 from arl_planner.bag.metadata import RUN_RECORD
 from arl_planner.bag.render import load_episode
 from arl_planner.contract.config import config_dir

@@ -18,7 +18,7 @@ from rosbags.rosbag2 import Reader
 
 from arl_planner.apps.offline_recording import record_offline
 from arl_planner.bag import metadata
-from arl_planner.bag.bag import BagError, BagWriter, iter_messages, open_bag
+from arl_planner.bag.bag import BagError
 from arl_planner.bag.bag_eval import (
     Recording,
     bag_transitions,
@@ -30,6 +30,8 @@ from arl_planner.bag.bag_eval import (
     success_trend,
     version_runs,
 )
+from arl_planner.bag.bag_read import iter_messages, open_bag
+from arl_planner.bag.bag_write import BagWriter
 from arl_planner.bag.metadata import RUN_RECORD, VERSIONS_RECORD, RunMetadata, git_revision
 from arl_planner.contract.topics import default_topics
 from arl_planner.rl.metrics import summarise

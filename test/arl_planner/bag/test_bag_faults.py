@@ -23,9 +23,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from arl_planner.apps import cli
 from arl_planner.apps.offline_recording import record_offline
 from arl_planner.bag import bag as bag_module
-from arl_planner.bag import bag_eval
-from arl_planner.bag.bag import BagWriteError, BagWriter, iter_messages, open_bag
+from arl_planner.bag import bag_eval, bag_write
 from arl_planner.bag.bag_eval import bag_transitions, evaluate_bag, format_bag_report
+from arl_planner.bag.bag_read import iter_messages, open_bag
+from arl_planner.bag.bag_write import BagWriteError, BagWriter
 from arl_planner.contract.topics import default_topics
 from arl_planner.rl.policy import resolve_policy
 from arl_planner.ros import ros_io
@@ -85,7 +86,7 @@ def test_bags_without_crcs_are_still_read(recorded: Path, tmp_path: Path) -> Non
     for topic, t, raw in source:
         if topic not in conns:
             conns[topic] = writer.add_connection(topic, types[topic],
-                                                 typestore=bag_module._typestore())
+                                                 typestore=bag_module.typestore())
         writer.write(conns[topic], t, raw)
     writer.close()
     assert {r.uncompressed_crc for r in StreamReader(str(tmp_path / "old" / "old.mcap"),
@@ -168,7 +169,8 @@ from pathlib import Path
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
 limit = int(sys.argv[3])
 resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-from arl_planner.bag.bag import BagWriteError, BagWriter, iter_messages, open_bag
+from arl_planner.bag.bag_read import iter_messages, open_bag
+from arl_planner.bag.bag_write import BagWriteError, BagWriter
 from arl_planner.contract.topics import default_topics
 from arl_planner.ros.transforms import TF_QOS
 qos = {s.name: s.qos for s in default_topics().topics.values()} | TF_QOS
@@ -235,7 +237,7 @@ def test_no_room_for_metadata_is_said_and_the_file_still_reads(
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real_write(fd, memoryview(data)[:free])
 
-    monkeypatch.setattr(bag_module.os, "write", full_disk)
+    monkeypatch.setattr(bag_write.os, "write", full_disk)
     with pytest.raises(BagWriteError, match="No space left on device"):
         for i, (topic, t, raw) in enumerate(wanted):
             bag.write(topic, t, raw)

@@ -13,7 +13,8 @@ from PIL import Image
 from arl_planner.apps import cli
 from arl_planner.apps.offline_recording import record_offline
 from arl_planner.bag import render
-from arl_planner.bag.bag import BagError, decode, iter_messages, open_bag
+from arl_planner.bag.bag import BagError, decode
+from arl_planner.bag.bag_read import iter_messages, open_bag
 from arl_planner.ros import ros_io
 
 
