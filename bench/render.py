@@ -19,7 +19,8 @@ import time
 from pathlib import Path
 
 from arl_planner.apps.cli import _size
-from arl_planner.bag.render import Renderer, ffmpeg_available, load_episode, render_episode
+from arl_planner.bag.episode_frames import load_episode
+from arl_planner.bag.render import Renderer, ffmpeg_available, render_episode
 
 
 def main() -> None:

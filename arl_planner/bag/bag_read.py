@@ -24,12 +24,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, ChunkIndex, Footer, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
-from arl_planner.bag.bag import (
-    BAG_VERSION,
-    MAGIC,
-    WRITE_ERROR_KEY,
-    BagError,
-)
+from arl_planner.bag.bag import BAG_VERSION, MAGIC, WRITE_ERROR_KEY, BagError
 
 
 @dataclass(frozen=True)

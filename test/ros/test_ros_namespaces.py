@@ -17,8 +17,8 @@ from arl_planner.apps.stack import StackOptions, run_stack
 from arl_planner.bag.bag import decode
 from arl_planner.bag.bag_eval import evaluate_bag
 from arl_planner.bag.bag_read import iter_messages, open_bag
+from arl_planner.bag.episode_frames import load_episode
 from arl_planner.bag.metadata import RUN_RECORD
-from arl_planner.bag.render import load_episode
 from arl_planner.contract.config import config_dir
 from arl_planner.contract.topics import FRAME_TOPICS, default_topics, namespaced
 from arl_planner.ros import ros_io

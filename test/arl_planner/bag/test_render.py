@@ -12,7 +12,7 @@ from PIL import Image
 
 from arl_planner.apps import cli
 from arl_planner.apps.offline_recording import record_offline
-from arl_planner.bag import render
+from arl_planner.bag import episode_frames, render
 from arl_planner.bag.bag import BagError, decode
 from arl_planner.bag.bag_read import iter_messages, open_bag
 from arl_planner.ros import ros_io
@@ -27,16 +27,16 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
 
 def test_an_episode_holds_its_frames_rewards_and_outcome(bag: tuple[Path, list]) -> None:
     path, records = bag
-    ep = render.load_episode(path, 1)
+    ep = episode_frames.load_episode(path, 1)
     assert ep.episode == 1 and len(ep.stamps) == records[1].steps + 1
     assert set(ep.odom) == set(ep.stamps) == set(ep.lidar) == set(ep.command)
     assert ep.outcome is not None and ep.outcome["outcome"] == records[1].outcome
     assert math.isclose(ep.reward[ep.stamps[-1]], records[1].reward, rel_tol=1e-9)
     assert ep.road, "the road markers of the episode"
     # Default: the first finished episode.
-    assert render.load_episode(path).episode == 0
+    assert episode_frames.load_episode(path).episode == 0
     with pytest.raises(BagError, match=r"no episode 7; it has episodes \[0, 1\]"):
-        render.load_episode(path, 7)
+        episode_frames.load_episode(path, 7)
 
 
 def test_raw_stamps_are_the_decoded_ones(bag: tuple[Path, list]) -> None:
@@ -45,7 +45,7 @@ def test_raw_stamps_are_the_decoded_ones(bag: tuple[Path, list]) -> None:
     seen = 0
     for topic, _, raw in iter_messages(scan):
         msg = decode(scan.types[topic], raw)
-        stamp = render.raw_stamp(topic, raw)
+        stamp = episode_frames.raw_stamp(topic, raw)
         if hasattr(msg, "header"):
             assert stamp == ros_io.from_time(msg.header.stamp), topic
             seen += 1
@@ -55,10 +55,10 @@ def test_raw_stamps_are_the_decoded_ones(bag: tuple[Path, list]) -> None:
 
 
 def test_traffic_is_interpolated_between_arrays_and_versions_follow_the_status() -> None:
-    ep = render.Episode(0, [0, 5, 10])
-    box = render.Box(0.0, 0.0, 0.0, 4.0, 2.0, (0, 0, 1, 1))
+    ep = episode_frames.Episode(0, [0, 5, 10])
+    box = episode_frames.Box(0.0, 0.0, 0.0, 4.0, 2.0, (0, 0, 1, 1))
     ep.traffic = [(0, {("vehicles", 1): box}),
-                  (10, {("vehicles", 1): render.Box(10.0, 2.0, 0.2, 4.0, 2.0, (0, 0, 1, 1))})]
+                  (10, {("vehicles", 1): episode_frames.Box(10.0, 2.0, 0.2, 4.0, 2.0, (0, 0, 1, 1))})]
     (mid,) = ep.traffic_at(5)
     assert (mid.x, mid.y, mid.yaw) == pytest.approx((5.0, 1.0, 0.1))
     assert ep.traffic_at(20)[0].x == 10.0
@@ -67,7 +67,7 @@ def test_traffic_is_interpolated_between_arrays_and_versions_follow_the_status()
 
 
 def test_frames_show_the_ego_at_the_centre() -> None:
-    ep = render.Episode(0, [0, 1])
+    ep = episode_frames.Episode(0, [0, 1])
     ep.odom = {0: (100.0, 50.0, 0.0, 5.0), 1: (101.0, 50.0, 0.0, 5.0)}
     ep.road = [(np.array([[0.0, 48.0], [300.0, 48.0]]), (1.0, 1.0, 1.0, 1.0), 0.15)]
     image = render.Renderer(ep, (320, 192)).frame(1)
