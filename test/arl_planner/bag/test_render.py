@@ -57,8 +57,8 @@ def test_raw_stamps_are_the_decoded_ones(bag: tuple[Path, list]) -> None:
 def test_traffic_is_interpolated_between_arrays_and_versions_follow_the_status() -> None:
     ep = episode_frames.Episode(0, [0, 5, 10])
     box = episode_frames.Box(0.0, 0.0, 0.0, 4.0, 2.0, (0, 0, 1, 1))
-    ep.traffic = [(0, {("vehicles", 1): box}),
-                  (10, {("vehicles", 1): episode_frames.Box(10.0, 2.0, 0.2, 4.0, 2.0, (0, 0, 1, 1))})]
+    later = episode_frames.Box(10.0, 2.0, 0.2, 4.0, 2.0, (0, 0, 1, 1))
+    ep.traffic = [(0, {("vehicles", 1): box}), (10, {("vehicles", 1): later})]
     (mid,) = ep.traffic_at(5)
     assert (mid.x, mid.y, mid.yaw) == pytest.approx((5.0, 1.0, 0.1))
     assert ep.traffic_at(20)[0].x == 10.0
