@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from arl_sim_bridge.block_map import BlockMap
+from arl_sim_bridge.road_map import BlockMap
 from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH
 from arl_sim_bridge.world import World
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 
-from arl_sim_bridge.block_map import BlockMap, LaneTable
+from arl_sim_bridge.road_map import BlockMap, LaneTable
 from arl_sim_bridge.scenario import TrafficConfig
 from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, draw_drivers, idm_acceleration
 

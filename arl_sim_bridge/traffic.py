@@ -27,7 +27,7 @@ from typing import cast
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 
-from arl_sim_bridge.block_map import BlockMap
+from arl_sim_bridge.road_map import BlockMap
 from arl_sim_bridge.scenario import ObjectConfig, TrafficConfig
 
 VEHICLE_LENGTH = IDMVehicle.LENGTH

@@ -13,10 +13,11 @@ import numpy as np
 from highway_env.vehicle.kinematics import Vehicle
 
 from arl_planner.contract.frame import Frame, Odometry, Scan
-from arl_sim_bridge.block_map import BlockMap, generate_map
+from arl_sim_bridge.block_map import generate_map
 from arl_sim_bridge.geometry import box_corners, boxes_overlap, ray_box_ranges
 from arl_sim_bridge.junction_traffic import JunctionTraffic
 from arl_sim_bridge.reward import RewardTerms, step_reward
+from arl_sim_bridge.road_map import BlockMap
 from arl_sim_bridge.scenario import ScenarioConfig, SensorConfig
 from arl_sim_bridge.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, Traffic, place_obstacles
 

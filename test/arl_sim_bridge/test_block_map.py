@@ -6,10 +6,10 @@ import pytest
 from arl_sim_bridge.block_map import (
     LANE_WIDTHS,
     OVERLAP_MARGIN,
-    LaneTable,
     draw_block_type,
     generate_map,
 )
+from arl_sim_bridge.road_map import LaneTable
 from arl_sim_bridge.scenario import BLOCK_TYPES, load_scenario
 
 MAP = load_scenario("s5").map  # 7 blocks, random lanes: the hardest layout search
