@@ -161,7 +161,8 @@ def _stack(args: argparse.Namespace) -> int:
 
 def _bag_eval(args: argparse.Namespace) -> int:
     """Evaluate a recorded run offline (and a candidate policy open-loop on it)."""
-    from arl_planner.bag.bag_eval import evaluate_bag, format_bag_report, plot_bag
+    from arl_planner.bag.bag_eval import evaluate_bag
+    from arl_planner.bag.bag_report import format_bag_report, plot_bag
     from arl_planner.rl.policy import resolve_policy
 
     policy = resolve_policy(args.policy) if args.policy else None

@@ -24,13 +24,12 @@ from arl_planner.bag.bag_eval import (
     bag_transitions,
     episode_versions,
     evaluate_bag,
-    format_bag_report,
     load_recording,
-    plot_bag,
     success_trend,
     version_runs,
 )
 from arl_planner.bag.bag_read import iter_messages, open_bag
+from arl_planner.bag.bag_report import format_bag_report, plot_bag
 from arl_planner.bag.bag_write import BagWriter
 from arl_planner.bag.metadata import RUN_RECORD, VERSIONS_RECORD, RunMetadata, git_revision
 from arl_planner.contract.topics import default_topics

@@ -24,8 +24,9 @@ from arl_planner.apps import cli
 from arl_planner.apps.offline_recording import record_offline
 from arl_planner.bag import bag as bag_module
 from arl_planner.bag import bag_eval, bag_write
-from arl_planner.bag.bag_eval import bag_transitions, evaluate_bag, format_bag_report
+from arl_planner.bag.bag_eval import bag_transitions, evaluate_bag
 from arl_planner.bag.bag_read import iter_messages, open_bag
+from arl_planner.bag.bag_report import format_bag_report
 from arl_planner.bag.bag_write import BagWriteError, BagWriter
 from arl_planner.contract.topics import default_topics
 from arl_planner.rl.policy import resolve_policy
