@@ -75,3 +75,70 @@ def test_the_check_catches_a_wrong_arrow():
     assert _wrong_way("arl_sim_bridge.env", "arl_planner.rl.td3")
     assert not _wrong_way("arl_planner.apps.cli", "arl_sim_bridge.env")
     assert not _wrong_way("arl_sim_bridge.bridge_node", "arl_planner.ros.node_main")
+
+
+MAX_MODULE_LINES = 500
+"""The longest a module of the stack may be: a longer one does more than one job."""
+
+
+def _file_graph() -> dict[str, set[str]]:
+    """Module -> the stack's modules it imports (an import of a name in a module counts as one
+    of the module; ``from package import module`` as one of that module)."""
+    known = {m for m, _ in _modules()}
+    graph = {}
+    for module, path in _modules():
+        targets = set()
+        for name in _imports(path):
+            while name and name not in known:
+                name = name.rpartition(".")[0]
+            if name and name != module:
+                targets.add(name)
+        graph[module] = targets
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in graph.get(node, ()):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return found
+
+
+def test_no_two_files_import_each_other_even_through_others():
+    assert _cycles(_file_graph()) == []
+
+
+def test_the_cycle_check_catches_a_circle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+@pytest.mark.parametrize(("module", "path"), _modules(), ids=lambda v: str(v))
+def test_every_module_does_one_job_in_at_most_500_lines(module, path):
+    lines = len(path.read_text().splitlines())
+    assert lines <= MAX_MODULE_LINES, f"{module} has {lines} lines, more than {MAX_MODULE_LINES}"
