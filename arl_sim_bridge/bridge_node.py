@@ -44,6 +44,8 @@ NODE_NAME = "sim_bridge"
 PARAMS = {
     "scenario": Param("scenario name (msg_configs/scenarios) or YAML path", read_only=True),
     "seed": Param("seed of the first episode", 0, 2**31 - 1, read_only=True),
+    "held_out": Param("drive arl eval's held-out maps in order (episode n: map 100000 + n, "
+                      "reset seed seed + n) instead of training maps", read_only=True),
     "mode": Param("lockstep or realtime", read_only=True),
     "rate": Param("realtime step rate [Hz]", 0.1, 1000.0, read_only=True),
     "cmd_timeout": Param("lockstep: wait this long for the answer, then repeat the frame; "
@@ -75,7 +77,8 @@ class SimBridge(Node):
         params.declare(self, PARAMS)
         param = self.get_parameter
         self.mode = param("mode").value
-        self.sim = Stepper(param("scenario").value, param("seed").value)
+        self.sim = Stepper(param("scenario").value, param("seed").value,
+                           held_out=param("held_out").value)
         self.topics = default_topics()
         ns = self.get_namespace()
         self.names = {key: namespaced(spec.name, ns) for key, spec in self.topics.topics.items()}

@@ -14,7 +14,7 @@ import numpy as np
 from arl_planner.contract import outcomes
 from arl_planner.contract.command import check_command
 from arl_planner.contract.frame import Frame
-from arl_sim_bridge.env import ArlDrivingEnv
+from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
 
 SAFE_COMMAND = np.array(outcomes.SAFE_COMMAND)
 """Straight wheels, full brake: what replaces a missing, stale or unusable command."""
@@ -48,18 +48,22 @@ class Stepper:
     """Episodes of a scenario on one seed, as the bridge runs them.
 
     Episode ``n`` is what ``ArlDrivingEnv(scenario)`` gives after ``reset(seed=seed)`` followed
-    by ``n`` plain ``reset()`` calls, so the env reproduces any bridge run offline. Stamps are
+    by ``n`` plain ``reset()`` calls (training maps), so the env reproduces any bridge run
+    offline; with ``held_out``, it is ``arl eval``'s episode ``n`` (map ``EVAL_SEED_START + n``,
+    reset seed ``seed + n``), so a stack and ``arl eval`` drive the same episodes. Stamps are
     the env's step time plus the end time of all previous episodes, so sim time never repeats.
 
     Args:
         scenario: Scenario name or YAML path.
         seed: Seed of the first reset.
+        held_out: Drive the held-out maps in order, as ``arl eval`` does.
     """
 
-    def __init__(self, scenario: str, seed: int) -> None:
+    def __init__(self, scenario: str, seed: int, *, held_out: bool = False) -> None:
         self.env = ArlDrivingEnv(scenario)
         self.scenario_name = scenario
         self.seed = seed
+        self.held_out = held_out
         self.episodes = 0
         self.dt_ns = round(1e9 / self.env.scenario.episode.policy_hz)
         self._offset_ns = 0
@@ -74,7 +78,11 @@ class Stepper:
             self._offset_ns = self.frame.stamp_ns + self.dt_ns
             if not self.done:
                 self.episodes += 1
-        self.env.reset(seed=self.seed if self._first else None)
+        if self.held_out:
+            self.env.reset(seed=self.seed + self.episodes,
+                           options={"map_seed": EVAL_SEED_START + self.episodes})
+        else:
+            self.env.reset(seed=self.seed if self._first else None)
         self._first = False
         self.episode_reward = 0.0
         self.frame = self._stamped(self.env.last_frame())

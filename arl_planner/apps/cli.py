@@ -128,7 +128,8 @@ def _stack(args: argparse.Namespace) -> int:
     domain = isolated_domain_id() if args.domain_id is None else args.domain_id
     adapter = deploys_adaptively(args.policy) if args.adapter is None else args.adapter
     options = StackOptions(scenario=args.scenario, policy=args.policy, episodes=args.episodes,
-                           seed=args.seed, mode=args.mode, domain_id=domain,
+                           seed=args.seed, held_out=args.held_out, mode=args.mode,
+                           domain_id=domain,
                            with_adapter=adapter, record=not args.no_record,
                            bag_dir=args.bag_dir, **({"run": args.run} if args.run else {}),
                            foxglove=args.foxglove, foxglove_host=args.foxglove_host,
@@ -354,6 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="checkpoint directory or a shipped policy ('default', 'm1' ... 'm4')")
     stack.add_argument("--episodes", type=int, default=3, help="episodes, then stop")
     stack.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    stack.add_argument("--held-out", action="store_true",
+                       help="drive arl eval's held-out maps in order (episode n: map 100000 + n, "
+                            "reset seed seed + n), to compare the stack with arl eval")
     stack.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
     stack.add_argument("--domain-id", type=int,
                        help="ROS_DOMAIN_ID (default: an isolated one from the process id)")

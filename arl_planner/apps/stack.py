@@ -61,6 +61,8 @@ class StackOptions:
     policy: str = "default"
     episodes: int = 3
     seed: int = 0
+    held_out: bool = False
+    """Drive ``arl eval``'s held-out maps in order, so the two can be compared map by map."""
     mode: str = "lockstep"
     domain_id: int | None = None
     with_adapter: bool = True
@@ -127,6 +129,7 @@ def node_commands(options: StackOptions) -> list[tuple[str, list[str]]]:
     # Lockstep waits for the recorder's and this process's subscriptions too, and the planner
     # for the recorder's /arl/cmd subscription: nothing is lost.
     own = {"sim_bridge": {"scenario": options.scenario, "seed": str(options.seed),
+                          "held_out": str(options.held_out).lower(),
                           "mode": options.mode, "episode_limit": str(options.episodes),
                           "min_frame_subscribers": str(1 + options.record),
                           "min_step_subscribers": str(2 + options.record),

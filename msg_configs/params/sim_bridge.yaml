@@ -3,6 +3,7 @@
   ros__parameters:
     scenario: s1          # a name in msg_configs/scenarios or a YAML path
     seed: 0               # seed of the first episode; later episodes continue its generator
+    held_out: false       # true: arl eval's episodes in order (map 100000 + n, reset seed seed + n)
     mode: lockstep        # lockstep | realtime
     rate: 10.0            # realtime step rate [Hz]
     cmd_timeout: 1.0      # lockstep: repeat the frame after this wait; realtime: stale command [s]

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from arl_sim_bridge.env import ArlDrivingEnv
+from arl_planner.contract.observation import build_observation
+from arl_sim_bridge.env import EVAL_SEED_START, ArlDrivingEnv
 from arl_sim_bridge.stepper import SAFE_COMMAND, Stepper, sanitize_command
 
 
@@ -56,3 +57,15 @@ def test_a_reset_mid_episode_starts_the_next_episode_number() -> None:
     stepper.reset()
     stepper.reset()  # a reset before any step still numbers a new episode
     assert stepper.step(np.array([0.0, 0.5])).step["episode"] == 3
+
+
+def test_held_out_episodes_are_arl_evals():
+    stepper = Stepper("straight", 3, held_out=True)
+    env = ArlDrivingEnv("straight")
+    for n in range(3):
+        obs, _ = env.reset(seed=3 + n, options={"map_seed": EVAL_SEED_START + n})
+        assert stepper.env.world is not None and stepper.env.world.road.seed == EVAL_SEED_START + n
+        np.testing.assert_array_equal(build_observation(stepper.frame), obs)
+        while not stepper.done:
+            stepper.step(np.array([0.0, 1.0]))
+        stepper.reset()
