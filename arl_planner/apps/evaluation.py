@@ -25,7 +25,7 @@ from typing import Any, cast
 import numpy as np
 import torch
 
-from arl_planner.bag.plots import pyplot
+from arl_planner.bag.plots import pyplot, save_figure
 from arl_planner.contract.command import check_steering_alpha, smooth_steering
 from arl_planner.contract.observation import default_layout
 from arl_planner.contract.outcomes import OUTCOMES
@@ -358,8 +358,5 @@ def plot_report(report: dict[str, Any], path: Path) -> Path:
     ax.set_title(f"{Path(report['policy']).name} ({mode}), {report['episodes']} held-out "
                  "maps per scenario")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path

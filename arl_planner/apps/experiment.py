@@ -27,7 +27,7 @@ import torch
 
 from arl_planner.apps.model_variants import ModelConfig
 from arl_planner.bag.metadata import git_revision
-from arl_planner.bag.plots import pyplot
+from arl_planner.bag.plots import pyplot, save_figure
 from arl_planner.bag.progress import progress
 from arl_planner.contract.observation import default_layout
 from arl_planner.rl.checkpoint import load_trainable, save_agent
@@ -143,9 +143,7 @@ def _plot_learning_curve(directory: Path, rewards: list[float], steps: list[int]
     ax.grid(alpha=0.3)
     ax.legend()
     path = directory / "learning_curve.png"
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -212,11 +210,13 @@ def replace_directory(target: Path, write: Callable[[Path], object]) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _save_resume_state(out: Path, agent: TD3, buffer: ReplayBuffer, state: dict,
-                       metadata: dict) -> None:
+def save_resume_state(out: Path, agent: TD3, buffer: ReplayBuffer, state: dict,
+                      metadata: dict, *, buffer_file: str = "buffer.safetensors") -> None:
+    """Write ``out/resume/`` whole (beside, then swapped in): the agent with its Adam state,
+    ``buffer`` (as ``buffer_file``) and ``state.json``."""
     def write(new: Path) -> None:
         save_agent(agent, new / "agent", metadata=metadata)
-        buffer.save(new / "buffer.safetensors")
+        buffer.save(new / buffer_file)
         (new / "state.json").write_text(json.dumps(state))
 
     replace_directory(out / RESUME_DIR, write)
@@ -334,7 +334,7 @@ def train_model(model: ModelConfig, out: Path, *, resume: Path | None = None,
             return
         log.flush()
         state.update(loop=loop.state_dict(), wall_s=log.elapsed())
-        _save_resume_state(out, agent, buffer, state,
+        save_resume_state(out, agent, buffer, state,
                            policy_metadata(loop.result.total_steps))
         last_checkpoint = time.monotonic()
 

@@ -32,10 +32,11 @@ from arl_planner.apps.experiment import (
     recover_directory,
     replace_directory,
     same_training,
+    save_resume_state,
 )
 from arl_planner.apps.model_variants import ModelConfig
 from arl_planner.bag.metadata import git_revision
-from arl_planner.bag.plots import pyplot
+from arl_planner.bag.plots import pyplot, save_figure
 from arl_planner.contract.observation import default_layout
 from arl_planner.rl.checkpoint import load_trainable, save_agent
 from arl_planner.rl.dagger import collect, fit, ignore_inputs
@@ -86,9 +87,7 @@ def _plot(directory: Path, rows: list[dict[str, Any]]) -> Path:
     ax.grid(alpha=0.3)
     ax.legend()
     path = directory / "learning_curve.png"
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -112,16 +111,6 @@ def _write_rounds(path: Path, rows: list[dict[str, Any]]) -> None:
         writer = csv.DictWriter(handle, fieldnames=ROUND_FIELDS)
         writer.writeheader()
         writer.writerows(rows)
-
-
-def _save_resume(out: Path, agent: TD3, dataset: ReplayBuffer, state: dict,
-                 metadata: dict) -> None:
-    def write(new: Path) -> None:
-        save_agent(agent, new / "agent", metadata=metadata)
-        dataset.save(new / "dataset.safetensors")
-        (new / "state.json").write_text(json.dumps(state))
-
-    replace_directory(out / RESUME_DIR, write)
 
 
 def _generators(env: ArlDrivingEnv | ScenarioMixture, rng: np.random.Generator,
@@ -234,7 +223,8 @@ def train_dagger(model: ModelConfig, out: Path, *, threads: int | None = None,
         state["wall_s"] = time.perf_counter() - start
         state["rng"] = {name: g.bit_generator.state
                         for name, g in _generators(env, rng, dataset).items()}
-        _save_resume(out, agent, dataset, state, policy_metadata())
+        save_resume_state(out, agent, dataset, state, policy_metadata(),
+                          buffer_file="dataset.safetensors")
     rows = state["rounds"]
     curve = _plot(out, rows)
     summary = {"model": model.name, "recipe": "dagger", "scenario": model.scenario,

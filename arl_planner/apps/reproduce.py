@@ -41,7 +41,7 @@ import numpy as np
 
 from arl_planner.apps.evaluation import MODES, RULE_DRIVERS
 from arl_planner.apps.model_variants import ModelConfig, load_model
-from arl_planner.bag.plots import pyplot
+from arl_planner.bag.plots import pyplot, save_figure
 from arl_planner.contract.config import Config, config_dir, field, from_dict, load_yaml, merge
 
 BUDGETS = {"quarter": 4, "full": 1}
@@ -365,9 +365,7 @@ def plot_success(table: dict[str, Any], path: Path) -> Path:
     ax.set_ylim(0, 100)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -390,9 +388,7 @@ def plot_learning_curves(run_dirs: dict[str, Path], path: Path) -> Path:
     ax.set_ylabel("evaluation reward (10 validation maps)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 

@@ -34,7 +34,7 @@ from arl_planner.apps.reproduce import (
     mcnemar_p,
     run_model,
 )
-from arl_planner.bag.plots import pyplot
+from arl_planner.bag.plots import pyplot, save_figure
 from arl_planner.rl.checkpoint import read_policy_info
 from arl_planner.rl.metrics import rolling_success
 from arl_planner.rl.policy import resolve_policy
@@ -112,10 +112,7 @@ def plot_shift(result: dict[str, Any], path: Path) -> Path:
     ax.legend()
     ax.set_title(f"Trained on {result['train'].upper()}, deployed on "
                  f"{result['deploy'].upper()}")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 

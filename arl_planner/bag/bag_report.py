@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from arl_planner.bag.bag_eval import Recording, episode_stamps
-from arl_planner.bag.plots import pyplot
+from arl_planner.bag.plots import pyplot, save_figure
 from arl_planner.rl.metrics import rolling_success
 
 
@@ -108,10 +108,8 @@ def plot_bag(report: dict[str, Any], rec: Recording, out: Path, *,
         offset += r.steps
     axes[1].set(ylabel="steering [-1, 1]")
     axes[2].set(xlabel="step (episodes one after another)", ylabel="speed [m/s]")
-    fig.tight_layout()
     paths = [out / "episodes.png"]
-    fig.savefig(paths[0], dpi=100)
-    plt.close(fig)
+    save_figure(fig, paths[0])
 
     stamps = episode_stamps(rec)
     by_episode = dict(zip(rec.episodes.finished, records, strict=True))
@@ -133,8 +131,6 @@ def plot_bag(report: dict[str, Any], rec: Recording, out: Path, *,
             ax.set_title(f"episode {episode}: {by_episode[episode].outcome}", fontsize=9)
         for ax in list(axes.flat)[len(shown):]:
             ax.axis("off")
-        fig.tight_layout()
         paths.append(out / "trajectories.png")
-        fig.savefig(paths[1], dpi=100)
-        plt.close(fig)
+        save_figure(fig, paths[1])
     return paths

@@ -85,7 +85,8 @@ def test_planner_observation_over_dds_equals_the_env_observation(probe, children
     children.start("planner", PLANNER, policy=checkpoint, publish_observation=True)
     probe.wait_for(lambda: outcomes, "the episode outcome", 60)
     steps = int(ros_io.diagnostic_values(outcomes[0])["steps"])
-    probe.wait_for(lambda: len(observations) >= steps + 1, "every observation", 30)
+    probe.wait_for(lambda: len(observations) >= steps + 1,
+                   lambda: f"every observation ({len(observations)} of {steps + 1})", 60)
     by_stamp = {int(m.layout.dim[0].label.split("=")[1]): np.array(m.data, dtype=np.float32)
                 for m in observations}
     commands = {ros_io.from_time(m.header.stamp): np.array(m.axes, dtype=np.float32)

@@ -226,18 +226,18 @@ def test_after_a_resume_best_only_improves(tmp_path, monkeypatch):
     model = load_model(path)
     scores = iter([10.0, 20.0, 5.0])
     monkeypatch.setattr(training, "evaluate_policy", lambda *_args: (next(scores), 7.0))
-    save = experiment._save_resume_state
+    save = experiment.save_resume_state
 
     def save_then_die(out, agent, buffer, state, metadata):
         save(out, agent, buffer, state, metadata)
         if state["best_reward"] == 20.0:
             raise Crash
 
-    monkeypatch.setattr(experiment, "_save_resume_state", save_then_die)
+    monkeypatch.setattr(experiment, "save_resume_state", save_then_die)
     out = tmp_path / "run"
     with pytest.raises(Crash):
         experiment.train_model(model, out, threads=1, checkpoint_every_s=0)
-    monkeypatch.setattr(experiment, "_save_resume_state", save)
+    monkeypatch.setattr(experiment, "save_resume_state", save)
     summary = experiment.train_model(model, out, threads=1, checkpoint_every_s=0)
     assert next(scores, None) is None  # all three evaluations were made, none twice
     assert summary["best_eval_reward"] == 20.0
