@@ -1,5 +1,7 @@
 """`arl seeds`' statistics: the IQM, the stratified bootstrap, the worst seed, the table."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -37,3 +39,23 @@ def test_the_worst_seed_is_reported_for_every_metric_in_its_own_direction():
     assert study["overall_success"]["worst_seed_mean"] == 0.6
     text = format_markdown("dagger", study, 200)
     assert "| s1 | 85.7" in text and "| 60.0 |" in text
+
+
+def test_arl_seeds_trains_evaluates_and_tabulates_every_seed_and_resumes(tmp_path, capsys):
+    from arl_planner.apps.cli import main
+
+    model = tmp_path / "tiny.yaml"
+    model.write_text("name: tiny\ndescription: a short DAgger run on the empty road\n"
+                     "training: static\nrecipe: dagger\nsteps: 1\nscenario: straight\n"
+                     "eval_episodes: 2\ntd3: {hidden: [32, 32]}\n"
+                     "dagger: {rounds: 2, steps_per_round: 300, updates_per_round: 300}\n")
+    args = ["seeds", "--model", str(model), "--seeds", "2", "--scenarios", "straight",
+            "--episodes", "2", "--runs", str(tmp_path / "runs"), "--threads", "1"]
+    assert main(args) == 0
+    study = json.loads((tmp_path / "runs" / "results.json").read_text())
+    assert study["seeds"] == 2 and len(study["scenarios"]["straight"]["success"]["seeds"]) == 2
+    assert (tmp_path / "runs" / "eval" / "tiny-seed1.json").is_file()
+    assert "| straight |" in (tmp_path / "runs" / "results.md").read_text()
+    capsys.readouterr()
+    assert main(args) == 0  # everything kept: nothing is trained or evaluated again
+    assert "evaluate tiny-seed" not in capsys.readouterr().err
